@@ -1,0 +1,1 @@
+"""The OpenGL subpackage: the only part of gpubake that imports moderngl."""
