@@ -1,0 +1,538 @@
+"""glTF 2.0 scene loader (.glb and .gltf) with validation before any work.
+
+Reads the glTF JSON and binary buffers directly (trimesh reads neither
+TEXCOORD_1 nor material ``extras``), flattens node transforms to world space,
+and returns a :class:`gpubake.stages.Scene`. Every problem raises a
+:class:`gpubake.errors.GpubakeError` subclass whose message names the file,
+the mesh (name and index), the attribute and the first bad element.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import math
+import os
+import struct
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import SceneDataError, SceneFileError, SceneReferenceError
+from ..stages import (
+    CLAMP_TO_EDGE,
+    MIRRORED_REPEAT,
+    REPEAT,
+    Camera,
+    Material,
+    MeshInfo,
+    Scene,
+    Texture,
+)
+from .images import decode_image
+
+_COMPONENT = {
+    5120: (np.int8, 1),
+    5121: (np.uint8, 1),
+    5122: (np.int16, 2),
+    5123: (np.uint16, 2),
+    5125: (np.uint32, 4),
+    5126: (np.float32, 4),
+}
+_NCOMP = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
+_NORM_DIV = {5120: 127.0, 5121: 255.0, 5122: 32767.0, 5123: 65535.0}
+
+
+@dataclass
+class _Doc:
+    path: Path
+    json: dict
+    bin: bytes | None
+    buffers: list[bytes | None]
+    files: list[str]
+
+
+def _read_document(path: Path) -> _Doc:
+    if not path.exists():
+        raise SceneFileError(f"{path}: no such file")
+    data = path.read_bytes()
+    binchunk = None
+    if data[:4] == b"glTF":
+        if len(data) < 12:
+            raise SceneFileError(f"{path}: truncated GLB header ({len(data)} bytes)")
+        _magic, version, length = struct.unpack_from("<4sII", data, 0)
+        if version != 2:
+            raise SceneFileError(f"{path}: GLB version {version}, only glTF 2.0 is supported")
+        if length > len(data):
+            raise SceneFileError(
+                f"{path}: truncated GLB: header says {length} bytes, file has {len(data)}")
+        off = 12
+        chunks = []
+        while off < length:
+            if off + 8 > length:
+                raise SceneFileError(f"{path}: truncated GLB chunk header at byte {off}")
+            clen, ctype = struct.unpack_from("<II", data, off)
+            if off + 8 + clen > length:
+                raise SceneFileError(
+                    f"{path}: truncated GLB chunk at byte {off}: needs {clen} bytes, "
+                    f"{length - off - 8} left")
+            chunks.append((ctype, data[off + 8: off + 8 + clen]))
+            off += 8 + clen
+        if not chunks or chunks[0][0] != 0x4E4F534A:
+            raise SceneFileError(f"{path}: GLB has no JSON chunk first")
+        jbytes = chunks[0][1]
+        for ctype, cdata in chunks[1:]:
+            if ctype == 0x004E4942:
+                binchunk = cdata
+                break
+    else:
+        jbytes = data
+    try:
+        doc = json.loads(jbytes.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise SceneFileError(f"{path}: corrupt glTF JSON: {exc}") from None
+    if not isinstance(doc, dict) or "asset" not in doc:
+        raise SceneFileError(f"{path}: not a glTF document (no 'asset')")
+    ver = str(doc["asset"].get("version", ""))
+    if not ver.startswith("2."):
+        raise SceneFileError(f"{path}: glTF version {ver!r}, only 2.0 is supported")
+    return _Doc(path=path, json=doc, bin=binchunk, buffers=[], files=[str(path)])
+
+
+def _resolve_uri(doc: _Doc, uri: str, what: str) -> bytes:
+    if uri.startswith("data:"):
+        try:
+            header, payload = uri.split(",", 1)
+            if ";base64" in header:
+                return base64.b64decode(payload, validate=True)
+            from urllib.parse import unquote_to_bytes
+
+            return unquote_to_bytes(payload)
+        except (ValueError, base64.binascii.Error) as exc:
+            raise SceneFileError(f"{doc.path}: {what}: corrupt data URI: {exc}") from None
+    from urllib.parse import unquote
+
+    rel = unquote(uri)
+    if "://" in rel or rel.startswith(("/", "\\")) or os.path.isabs(rel) or (
+        len(rel) > 1 and rel[1] == ":"
+    ):
+        raise SceneReferenceError(
+            f"{doc.path}: {what}: URI {uri!r} is absolute; only files inside the scene's "
+            "folder may be referenced")
+    base = doc.path.parent.resolve()
+    target = (base / rel).resolve()
+    if base != target and base not in target.parents:
+        raise SceneReferenceError(
+            f"{doc.path}: {what}: URI {uri!r} escapes the scene's folder {base}")
+    if not target.is_file():
+        raise SceneReferenceError(f"{doc.path}: {what}: file {uri!r} not found ({target})")
+    doc.files.append(str(target))
+    return target.read_bytes()
+
+
+def _get(doc: _Doc, key: str, index: Any, where: str) -> dict:
+    items = doc.json.get(key, [])
+    if not isinstance(index, int) or isinstance(index, bool) or not 0 <= index < len(items):
+        raise SceneReferenceError(
+            f"{doc.path}: {where}: {key[:-1]} index {index!r} does not exist "
+            f"({len(items)} {key} in the file)")
+    return items[index]
+
+
+def _buffer(doc: _Doc, index: int, where: str) -> bytes:
+    buf = _get(doc, "buffers", index, where)
+    while len(doc.buffers) <= index:
+        doc.buffers.append(None)
+    if doc.buffers[index] is None:
+        if "uri" in buf:
+            data = _resolve_uri(doc, buf["uri"], f"buffer {index}")
+        else:
+            if doc.bin is None:
+                raise SceneFileError(f"{doc.path}: buffer {index} has no URI and no GLB BIN chunk")
+            data = doc.bin
+        need = int(buf.get("byteLength", 0))
+        if len(data) < need:
+            raise SceneFileError(
+                f"{doc.path}: buffer {index} is truncated: {len(data)} bytes, byteLength {need}")
+        doc.buffers[index] = data
+    return doc.buffers[index]  # type: ignore[return-value]
+
+
+def _buffer_view(doc: _Doc, index: int, where: str) -> tuple[bytes, int, int, int | None]:
+    bv = _get(doc, "bufferViews", index, where)
+    data = _buffer(doc, bv.get("buffer", -1), f"bufferView {index}")
+    off = int(bv.get("byteOffset", 0))
+    length = int(bv.get("byteLength", 0))
+    if off + length > len(data):
+        raise SceneFileError(
+            f"{doc.path}: bufferView {index} ({where}) reaches byte {off + length} "
+            f"of a {len(data)}-byte buffer (truncated file?)")
+    return data, off, length, bv.get("byteStride")
+
+
+def _accessor(doc: _Doc, index: Any, where: str) -> np.ndarray:
+    acc = _get(doc, "accessors", index, where)
+    ctype = acc.get("componentType")
+    if ctype not in _COMPONENT:
+        raise SceneDataError(f"{doc.path}: {where}: accessor {index} componentType {ctype!r}")
+    dtype, csize = _COMPONENT[ctype]
+    ncomp = _NCOMP.get(acc.get("type"), 0)
+    if ncomp == 0:
+        raise SceneDataError(f"{doc.path}: {where}: accessor {index} type {acc.get('type')!r}")
+    count = int(acc.get("count", 0))
+    if "sparse" in acc:
+        raise SceneDataError(f"{doc.path}: {where}: accessor {index}: sparse accessors are "
+                             "not supported")
+    if "bufferView" not in acc:
+        out = np.zeros((count, ncomp), dtype=dtype)
+    else:
+        data, off, length, stride = _buffer_view(doc, acc["bufferView"], where)
+        aoff = int(acc.get("byteOffset", 0))
+        elem = csize * ncomp
+        stride = int(stride) if stride else elem
+        need = (count - 1) * stride + elem if count else 0
+        if aoff + need > length:
+            raise SceneFileError(
+                f"{doc.path}: {where}: accessor {index} ({count} x {acc.get('type')}) runs past "
+                "the end of its bufferView (truncated or corrupt file)")
+        off += aoff
+        if stride == elem:
+            out = np.frombuffer(data, dtype=dtype, count=count * ncomp, offset=off)
+            out = out.reshape(count, ncomp)
+        else:
+            raw = np.frombuffer(data, dtype=np.uint8, count=need, offset=off)
+            rows = np.lib.stride_tricks.as_strided(raw, shape=(count, elem), strides=(stride, 1))
+            out = np.ascontiguousarray(rows).view(dtype).reshape(count, ncomp)
+    if acc.get("normalized") and ctype in _NORM_DIV:
+        out = np.maximum(out.astype(np.float64) / _NORM_DIV[ctype], -1.0)
+    return out
+
+
+def _node_matrix(node: dict) -> np.ndarray:
+    if "matrix" in node:
+        return np.array(node["matrix"], dtype=np.float64).reshape(4, 4).T
+    t = np.array(node.get("translation", [0, 0, 0]), dtype=np.float64)
+    x, y, z, w = (float(v) for v in node.get("rotation", [0, 0, 0, 1]))
+    s = np.array(node.get("scale", [1, 1, 1]), dtype=np.float64)
+    r = np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+    m = np.eye(4)
+    m[:3, :3] = r * s[None, :]
+    m[:3, 3] = t
+    return m
+
+
+def _walk_nodes(doc: _Doc) -> list[tuple[int, np.ndarray]]:
+    nodes = doc.json.get("nodes", [])
+    scenes = doc.json.get("scenes")
+    if scenes:
+        si = doc.json.get("scene", 0)
+        roots = _get(doc, "scenes", si, "scene")["nodes"] if scenes else []
+    else:
+        children = {c for n in nodes for c in n.get("children", [])}
+        roots = [i for i in range(len(nodes)) if i not in children]
+    out: list[tuple[int, np.ndarray]] = []
+    stack = [(r, np.eye(4), ()) for r in reversed(roots)]
+    while stack:
+        ni, parent, seen = stack.pop()
+        node = _get(doc, "nodes", ni, "scene graph")
+        if ni in seen:
+            raise SceneDataError(f"{doc.path}: node {ni} is its own ancestor (cycle)")
+        m = parent @ _node_matrix(node)
+        if not np.all(np.isfinite(m)):
+            raise SceneDataError(f"{doc.path}: node {ni} ({node.get('name', '')!r}): "
+                                 "transform has NaN/Inf")
+        out.append((ni, m))
+        for c in reversed(node.get("children", [])):
+            stack.append((c, m, seen + (ni,)))
+    return out
+
+
+def _first_bad(arr: np.ndarray, bad: np.ndarray) -> str:
+    idx = np.argwhere(bad)[0]
+    row = int(idx[0])
+    comp = int(idx[1]) if idx.size > 1 else 0
+    return f"element {row} (component {comp}, value {arr[tuple(idx)]!r})"
+
+
+def _check_finite(doc: _Doc, where: str, attr: str, arr: np.ndarray) -> None:
+    if arr.dtype.kind == "f":
+        bad = ~np.isfinite(arr)
+        if bad.any():
+            raise SceneDataError(f"{doc.path}: {where}: attribute {attr}: NaN/Inf at "
+                                 + _first_bad(arr, bad))
+
+
+def _check_nonneg(doc: _Doc, where: str, attr: str, arr: np.ndarray) -> None:
+    bad = arr < 0
+    if bad.any():
+        raise SceneDataError(f"{doc.path}: {where}: attribute {attr}: negative illuminance at "
+                             + _first_bad(arr, bad))
+
+
+def _number(doc: _Doc, where: str, value: Any, name: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise SceneDataError(f"{doc.path}: {where}: {name} must be a finite number, got {value!r}")
+    if value < 0:
+        raise SceneDataError(f"{doc.path}: {where}: {name} is negative ({value})")
+    return float(value)
+
+
+def _materials(doc: _Doc) -> tuple[list[Material], list[int]]:
+    """Parse materials; returns materials and, per material, the glTF texture index or -1."""
+    mats = []
+    tex_of = []
+    for mi, m in enumerate(doc.json.get("materials", [])):
+        where = f"material {mi} ({m.get('name', '')!r})"
+        pbr = m.get("pbrMetallicRoughness", {})
+        cf = pbr.get("baseColorFactor", [1, 1, 1, 1])
+        if not isinstance(cf, list) or len(cf) < 3:
+            raise SceneDataError(f"{doc.path}: {where}: baseColorFactor must have 4 numbers")
+        color = tuple(_number(doc, where, v, "baseColorFactor") for v in cf[:3])
+        extras = m.get("extras") or {}
+        kd = _number(doc, where, extras.get("kd", 1.0), "extras.kd")
+        ktd = _number(doc, where, extras.get("ktd", 0.0), "extras.ktd")
+        sl = extras.get("self_luminance", [0.0, 0.0, 0.0])
+        if not isinstance(sl, list) or len(sl) != 3:
+            raise SceneDataError(f"{doc.path}: {where}: extras.self_luminance must be [r, g, b]")
+        sl = tuple(_number(doc, where, v, "extras.self_luminance (negative self-luminance)")
+                   for v in sl)
+        tex = -1
+        bct = pbr.get("baseColorTexture")
+        if bct is not None:
+            tex = bct.get("index")
+            t = _get(doc, "textures", tex, f"{where} baseColorTexture")
+            if "source" not in t:
+                raise SceneReferenceError(f"{doc.path}: {where}: texture {tex} has no image source")
+            _get(doc, "images", t["source"], f"{where} texture {tex}")
+            if "sampler" in t:
+                _get(doc, "samplers", t["sampler"], f"{where} texture {tex}")
+            if int(bct.get("texCoord", 0)) != 0:
+                raise SceneDataError(f"{doc.path}: {where}: baseColorTexture.texCoord must be 0")
+        mats.append(Material(
+            name=str(m.get("name", f"material{mi}")), color=color, kd=kd, ktd=ktd,
+            self_luminance=sl, texture=None, double_sided=bool(m.get("doubleSided", False))))
+        tex_of.append(tex)
+    return mats, tex_of
+
+
+def _load_texture(doc: _Doc, ti: int) -> Texture:
+    t = doc.json["textures"][ti]
+    img = doc.json["images"][t["source"]]
+    what = f"image {t['source']} (texture {ti})"
+    if "uri" in img:
+        data = _resolve_uri(doc, img["uri"], what)
+        hint = os.path.splitext(img["uri"].split("?")[0])[1] if not img["uri"].startswith(
+            "data:") else ""
+    elif "bufferView" in img:
+        buf, off, length, _ = _buffer_view(doc, img["bufferView"], what)
+        data = buf[off:off + length]
+        hint = ""
+    else:
+        raise SceneReferenceError(f"{doc.path}: {what}: neither uri nor bufferView")
+    mime = img.get("mimeType", "")
+    ext = {"image/png": ".png", "image/jpeg": ".jpg"}.get(mime, hint or ".png")
+    try:
+        pixels = decode_image(data, ext)
+    except Exception as exc:  # noqa: BLE001
+        raise SceneFileError(f"{doc.path}: {what}: cannot decode image: {exc}") from None
+    sampler = doc.json.get("samplers", [])[t["sampler"]] if "sampler" in t else {}
+    wraps = []
+    for key in ("wrapS", "wrapT"):
+        w = int(sampler.get(key, REPEAT))
+        if w not in (REPEAT, CLAMP_TO_EDGE, MIRRORED_REPEAT):
+            raise SceneDataError(f"{doc.path}: texture {ti}: sampler {key} {w} is not a glTF "
+                                 "wrap mode")
+        wraps.append(w)
+    name = img.get("name") or img.get("uri", f"image{t['source']}")
+    if str(name).startswith("data:"):
+        name = f"image{t['source']}"
+    return Texture(name=str(name), pixels=pixels, wrap_s=wraps[0], wrap_t=wraps[1])
+
+
+def _camera(doc: _Doc, walked: list[tuple[int, np.ndarray]]) -> Camera | None:
+    nodes = doc.json.get("nodes", [])
+    for ni, m in walked:
+        node = nodes[ni]
+        if "camera" in node:
+            cam = _get(doc, "cameras", node["camera"], f"node {ni}")
+            p = cam.get("perspective")
+            if not p:
+                continue
+            pos = m[:3, 3]
+            fwd = -m[:3, 2] / max(np.linalg.norm(m[:3, 2]), 1e-30)
+            up = m[:3, 1] / max(np.linalg.norm(m[:3, 1]), 1e-30)
+            return Camera(position=tuple(pos), target=tuple(pos + fwd), up=tuple(up),
+                          yfov_rad=float(p.get("yfov", 0.8)),
+                          aspect=float(p.get("aspectRatio", 4 / 3)),
+                          name=str(node.get("name", cam.get("name", "camera"))))
+    extra = (doc.json.get("extras") or {}).get("camera")
+    if isinstance(extra, dict) and "position" in extra and "target" in extra:
+        w, h = float(extra.get("width", 640)), float(extra.get("height", 480))
+        hfov = math.radians(float(extra.get("horizontal_fov_deg", extra.get("fov_deg", 60))))
+        yfov = 2 * math.atan(math.tan(hfov / 2) * h / w)
+        return Camera(position=tuple(map(float, extra["position"])),
+                      target=tuple(map(float, extra["target"])),
+                      up=tuple(map(float, extra.get("up", [0, 0, 1]))),
+                      yfov_rad=yfov, aspect=w / h, name="extras.camera")
+    return None
+
+
+def load_gltf(path: str | os.PathLike) -> Scene:
+    """Load and validate a .glb/.gltf scene. See module docstring and SCENE_FORMAT.md."""
+    path = Path(path)
+    doc = _read_document(path)
+    mats, tex_of = _materials(doc)
+    default_mat = None
+    walked = _walk_nodes(doc)
+    meshes_json = doc.json.get("meshes", [])
+
+    pos_l, uv0_l, uv1_l, ep_l, en_l, mat_l, mesh_l = [], [], [], [], [], [], []
+    infos: list[MeshInfo] = []
+    skipped: list[str] = []
+    first = 0
+    used_tex: dict[int, int] = {}
+    for ni, m in walked:
+        node = doc.json["nodes"][ni]
+        if "mesh" not in node:
+            continue
+        mesh_i = node["mesh"]
+        mesh = _get(doc, "meshes", mesh_i, f"node {ni}")
+        mname = str(mesh.get("name", f"mesh{mesh_i}"))
+        for pi, prim in enumerate(mesh.get("primitives", [])):
+            where = f"mesh {mname!r} (index {mesh_i}), primitive {pi}"
+            mode = prim.get("mode", 4)
+            if mode != 4:
+                skipped.append(f"{where}: mode {mode} is not TRIANGLES, skipped")
+                continue
+            attrs = prim.get("attributes", {})
+            for req in ("POSITION", "_ILLUMINANCE_POS"):
+                if req not in attrs:
+                    raise SceneDataError(f"{doc.path}: {where}: missing attribute {req}")
+            data = {}
+            for name in ("POSITION", "NORMAL", "TEXCOORD_0", "TEXCOORD_1", "_ILLUMINANCE_POS",
+                         "_ILLUMINANCE_NEG"):
+                if name in attrs:
+                    arr = _accessor(doc, attrs[name], f"{where}, attribute {name}")
+                    want = 2 if name.startswith("TEXCOORD") else 3
+                    if arr.shape[1] != want:
+                        raise SceneDataError(f"{doc.path}: {where}: attribute {name} has "
+                                             f"{arr.shape[1]} components, expected {want}")
+                    arr = arr.astype(np.float64)
+                    _check_finite(doc, where, name, arr)
+                    if name.startswith("_ILLUMINANCE"):
+                        _check_nonneg(doc, where, name, arr)
+                    data[name] = arr
+            nv = data["POSITION"].shape[0]
+            for name, arr in data.items():
+                if arr.shape[0] != nv:
+                    raise SceneDataError(
+                        f"{doc.path}: {where}: attribute count mismatch: {name} has "
+                        f"{arr.shape[0]} elements, POSITION has {nv}")
+            if "indices" in prim:
+                idx = _accessor(doc, prim["indices"], f"{where}, indices")
+                if idx.shape[1] != 1 or idx.dtype.kind not in "ui":
+                    raise SceneDataError(f"{doc.path}: {where}: indices must be unsigned SCALAR")
+                idx = idx[:, 0].astype(np.int64)
+                bad = idx >= nv
+                if bad.any():
+                    k = int(np.argmax(bad))
+                    raise SceneDataError(f"{doc.path}: {where}: indices: index out of range at "
+                                         f"element {k} (value {int(idx[k])}, {nv} vertices)")
+            else:
+                idx = np.arange(nv, dtype=np.int64)
+            if idx.size % 3:
+                raise SceneDataError(f"{doc.path}: {where}: indices count {idx.size} is not a "
+                                     "multiple of 3")
+            tri = idx.reshape(-1, 3)
+            if "material" in prim:
+                mi = prim["material"]
+                _get(doc, "materials", mi, where)
+            else:
+                if default_mat is None:
+                    default_mat = len(mats)
+                    mats.append(Material(name="default"))
+                    tex_of.append(-1)
+                mi = default_mat
+            if tex_of[mi] >= 0 and "TEXCOORD_0" not in data:
+                raise SceneDataError(f"{doc.path}: {where}: material {mi} ({mats[mi].name!r}) is "
+                                     "textured but the primitive has no TEXCOORD_0")
+            if tex_of[mi] >= 0:
+                used_tex.setdefault(tex_of[mi], len(used_tex))
+            # --- to world space ---
+            p = data["POSITION"]
+            pw = p @ m[:3, :3].T + m[:3, 3]
+            corners = pw[tri]  # (t,3,3)
+            flip = np.zeros(tri.shape[0], dtype=bool)
+            if np.linalg.det(m[:3, :3]) < 0:
+                flip[:] = True  # a mirroring transform reverses the winding
+            if "NORMAL" in data:
+                nmat = np.linalg.inv(m[:3, :3]).T
+                nw = data["NORMAL"] @ nmat.T
+                vn = nw[tri].sum(axis=1)
+                gn = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+                if flip.any():
+                    gn = -gn
+                # faces whose winding disagrees with the normals are flipped:
+                # NORMAL defines the positive side
+                flip ^= np.einsum("ij,ij->i", gn, vn) < 0
+            tri_o = tri.copy()
+            tri_o[flip] = tri[flip][:, [0, 2, 1]]
+            t = tri_o.shape[0]
+            pos_l.append(pw[tri_o])
+            zeros2 = np.zeros((t, 3, 2))
+            uv0_l.append(data["TEXCOORD_0"][tri_o] if "TEXCOORD_0" in data else zeros2)
+            uv1_l.append(data["TEXCOORD_1"][tri_o] if "TEXCOORD_1" in data else zeros2)
+            ep_l.append(data["_ILLUMINANCE_POS"][tri_o].astype(np.float32))
+            en_l.append(data["_ILLUMINANCE_NEG"][tri_o].astype(np.float32)
+                        if "_ILLUMINANCE_NEG" in data else np.zeros((t, 3, 3), np.float32))
+            mat_l.append(np.full(t, mi, np.int32))
+            mesh_l.append(np.full(t, len(infos), np.int32))
+            nname = node.get("name")
+            infos.append(MeshInfo(
+                name=str(nname or mname), mesh_index=mesh_i, primitive_index=pi, node_index=ni,
+                material=mi, first_triangle=first, triangle_count=t,
+                has_uv0="TEXCOORD_0" in data, has_uv1="TEXCOORD_1" in data,
+                has_e_neg="_ILLUMINANCE_NEG" in data))
+            first += t
+    if not infos:
+        raise SceneDataError(f"{doc.path}: the scene has no triangle primitives")
+    # textures: decode only those used by some material
+    textures = []
+    remap: dict[int, int] = {}
+    for gi in sorted(used_tex, key=used_tex.get):
+        remap[gi] = len(textures)
+        textures.append(_load_texture(doc, gi))
+    mats = [Material(name=mm.name, color=mm.color, kd=mm.kd, ktd=mm.ktd,
+                     self_luminance=mm.self_luminance,
+                     texture=remap.get(tex_of[i]) if tex_of[i] >= 0 else None,
+                     double_sided=mm.double_sided) for i, mm in enumerate(mats)]
+    positions = np.concatenate(pos_l)
+    uv0 = np.concatenate(uv0_l)
+    uv1 = np.concatenate(uv1_l)
+    e1 = positions[:, 1] - positions[:, 0]
+    e2 = positions[:, 2] - positions[:, 0]
+    a3 = np.linalg.norm(np.cross(e1, e2), axis=1)
+    scale = np.maximum(np.linalg.norm(e1, axis=1), np.linalg.norm(e2, axis=1))
+    deg3 = int(np.count_nonzero(a3 <= 1e-12 * scale * scale))
+
+    def _uv_area(uv: np.ndarray) -> np.ndarray:
+        d1 = uv[:, 1] - uv[:, 0]
+        d2 = uv[:, 2] - uv[:, 0]
+        return np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])
+
+    mat_arr = np.concatenate(mat_l)
+    textured_tri = np.array([mats[i].textured for i in range(len(mats))], bool)[mat_arr]
+    deg_uv0 = int(np.count_nonzero(textured_tri & (_uv_area(uv0) == 0)))
+    return Scene(
+        path=str(path), positions=positions, uv0=uv0, uv1=uv1,
+        e_pos=np.concatenate(ep_l), e_neg=np.concatenate(en_l), material=mat_arr,
+        mesh=np.concatenate(mesh_l), meshes=tuple(infos), materials=tuple(mats),
+        textures=tuple(textures), camera=_camera(doc, walked), degenerate_3d=deg3,
+        degenerate_uv0=deg_uv0, skipped_primitives=tuple(skipped),
+        source_files=tuple(dict.fromkeys(doc.files)))

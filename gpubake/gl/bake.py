@@ -1,0 +1,114 @@
+"""GPU bake: draw every face at its page position, one draw call per
+(material variant, page), into float32 framebuffers.
+
+Outputs per page: RGBA32F luminance (alpha = coverage), R32I owner face
+index + 1, DEPTH32F distance used for ownership.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import moderngl
+import numpy as np
+
+from ..stages import BakedPage, FaceData, Material, Texture
+from .programs import program
+
+
+class GLBaker:
+    """Holds GL objects reused across pages (textures, framebuffers)."""
+
+    def __init__(self, ctx: moderngl.Context, materials: Sequence[Material],
+                 textures: Sequence[Texture]) -> None:
+        self.ctx = ctx
+        self.materials = materials
+        self.textures = textures
+        self._tex: dict[int, moderngl.Texture] = {}
+        self._fbo_size: tuple[int, int] | None = None
+        self.draw_calls = 0
+
+    def _texture(self, index: int) -> moderngl.Texture:
+        tex = self._tex.get(index)
+        if tex is None:
+            px = self.textures[index].pixels
+            h, w = px.shape[:2]
+            tex = self.ctx.texture((w, h), 3, np.ascontiguousarray(px, np.float32).tobytes(),
+                                   dtype="f4")
+            tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+            self._tex[index] = tex
+        return tex
+
+    def _framebuffer(self, size: tuple[int, int]) -> moderngl.Framebuffer:
+        if self._fbo_size != size:
+            self._lum = self.ctx.texture(size, 4, dtype="f4")
+            self._owner = self.ctx.texture(size, 1, dtype="i4")
+            self._depth = self.ctx.depth_texture(size)
+            self._fbo = self.ctx.framebuffer([self._lum, self._owner], self._depth)
+            self._fbo_size = size
+        return self._fbo
+
+    def variant(self, mat: Material) -> dict[str, object]:
+        return {f: True for f in mat.features()}
+
+    def bake_page(self, index: int, size: tuple[int, int], faces: FaceData,
+                  first_face: int = 0) -> BakedPage:
+        """Bake one page. ``faces`` must be sorted by material; face ids written
+        to the owner map are ``first_face + i``."""
+        ctx = self.ctx
+        fbo = self._framebuffer(size)
+        fbo.use()
+        fbo.viewport = (0, 0, *size)
+        fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        ctx.enable_only(moderngl.DEPTH_TEST)
+        ctx.depth_func = "<"
+        mats = faces.material
+        if mats.size:
+            bounds = np.flatnonzero(np.diff(mats)) + 1
+            starts = np.concatenate([[0], bounds])
+            ends = np.concatenate([bounds, [mats.size]])
+        else:
+            starts = ends = np.zeros(0, int)
+        for lo, hi in zip(starts, ends):
+            mat = self.materials[int(mats[lo])]
+            defs = self.variant(mat)
+            prog = program(ctx, "bake.vert", "bake.frag", "bake.geom", defs)
+            cols = [faces.xy[lo:hi], faces.e_front[lo:hi]]
+            names = ["in_xy", "in_ep"]
+            fmt = ["2f", "3f"]
+            if "TRANSMISSIVE" in defs:
+                cols.append(faces.e_back[lo:hi])
+                names.append("in_en")
+                fmt.append("3f")
+            if "TEXTURED" in defs:
+                cols.append(faces.uv0[lo:hi])
+                names.append("in_uv")
+                fmt.append("2f")
+            n = hi - lo
+            data = np.concatenate([c.reshape(n * 3, -1).astype(np.float32) for c in cols],
+                                  axis=1)
+            vbo = ctx.buffer(np.ascontiguousarray(data).tobytes())
+            vao = ctx.vertex_array(prog, [(vbo, " ".join(fmt), *names)])
+            prog["u_page_size"].value = size
+            prog["u_face_base"].value = first_face + int(lo)
+            prog["u_color"].value = tuple(mat.color)
+            prog["u_kd"].value = mat.kd
+            if "TRANSMISSIVE" in defs:
+                prog["u_ktd"].value = mat.ktd
+            if "EMISSIVE" in defs:
+                prog["u_self_lum"].value = tuple(mat.self_luminance)
+            if "TEXTURED" in defs:
+                tex = self.textures[mat.texture]
+                self._texture(mat.texture).use(0)
+                prog["u_tex"].value = 0
+                prog["u_wrap"].value = (tex.wrap_s, tex.wrap_t)
+            vao.render(moderngl.TRIANGLES)
+            self.draw_calls += 1
+            vao.release()
+            vbo.release()
+        w, h = size
+        lum = np.frombuffer(self._lum.read(), np.float32).reshape(h, w, 4)
+        owner = np.frombuffer(self._owner.read(), np.int32).reshape(h, w) - 1
+        covered = owner >= 0
+        return BakedPage(index=index, luminance=np.ascontiguousarray(lum[:, :, :3]),
+                         covered=covered, owner=owner)

@@ -1,0 +1,349 @@
+"""Lightmap layout: faces, charts, texel density, packing into pages.
+
+* Faces: every triangle shows its positive side; a second, reversed face with
+  its own texels is added for the negative side of two-sided materials whose
+  sides differ (the primitive has ``_ILLUMINANCE_NEG`` or the material
+  transmits, ktd > 0). Triangles with zero 3-D area are invisible and dropped.
+* Charts: connected islands of TEXCOORD_1 per object when the primitive has
+  it, otherwise xatlas charts computed per object in a worker process with a
+  timeout, falling back to a box projection per face group when xatlas fails.
+* Density (texels per metre) per chart: ``1 / texel_size`` for untextured
+  charts; for textured ones at least the source texture's own density
+  (``sqrt(texture pixels covered / 3-D area)``, max over the chart's
+  triangles), so the texture is not blurred. Clamped (with a warning) so a
+  chart fits a page.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import multiprocessing as mp
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import LayoutError
+from .pack import pack_rects
+from .stages import FaceData, Layout, Scene
+
+
+@dataclass(frozen=True)
+class LayoutOptions:
+    atlas_size: int = 2048
+    texel_size: float = 0.02  # metres per texel for untextured surfaces
+    padding: int = 4  # gutter texels between charts and at page borders
+    texture_density: bool = True  # textured charts get >= the texture's density
+    xatlas_timeout_s: float = 60.0
+    workers: int = 0  # 0 = os.cpu_count()
+
+
+def _tri_area3(p: np.ndarray) -> np.ndarray:
+    return 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+
+
+def _tri_area2(uv: np.ndarray) -> np.ndarray:
+    d1 = uv[:, 1] - uv[:, 0]
+    d2 = uv[:, 2] - uv[:, 0]
+    return 0.5 * np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])
+
+
+def triangle_density(scene: Scene, opts: LayoutOptions) -> np.ndarray:
+    """(T,) float64 texels per metre each triangle asks for (the density rule)."""
+    base = 1.0 / opts.texel_size
+    dens = np.full(scene.triangle_count, base)
+    if not opts.texture_density:
+        return dens
+    a3 = _tri_area3(scene.positions)
+    for mi, mat in enumerate(scene.materials):
+        if mat.texture is None:
+            continue
+        sel = (scene.material == mi) & (a3 > 0)
+        w, h = scene.textures[mat.texture].size
+        apx = _tri_area2(scene.uv0[sel]) * (w * h)
+        dens[sel] = np.maximum(base, np.sqrt(apx / a3[sel]))
+    return dens
+
+
+def _weld(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Weld (N, k) points by exact equality: (unique points, inverse indices)."""
+    uniq, inv = np.unique(points, axis=0, return_inverse=True)
+    return uniq, inv.reshape(-1)
+
+
+def _components(tri_vid: np.ndarray, nverts: int) -> np.ndarray:
+    """Connected components of triangles sharing a vertex id: (t,) int labels."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    t = tri_vid.shape[0]
+    rows = np.repeat(np.arange(t), 3)
+    g = sp.coo_matrix((np.ones(3 * t), (rows, tri_vid.reshape(-1) + t)),
+                      shape=(t + nverts, t + nverts))
+    _, lab = connected_components(g, directed=False)
+    tri_lab = lab[:t]
+    _, tri_lab = np.unique(tri_lab, return_inverse=True)
+    return tri_lab.reshape(-1)
+
+
+def _xatlas_job(args: tuple[np.ndarray, float]) -> tuple[np.ndarray, np.ndarray]:
+    """Worker: xatlas charts for one object. Returns (uv (t,3,2) texels, chart (t,))."""
+    import xatlas
+
+    pos, density = args
+    t = pos.shape[0]
+    verts, inv = _weld(pos.reshape(-1, 3))
+    idx = inv.reshape(t, 3).astype(np.uint32)
+    atlas = xatlas.Atlas()
+    atlas.add_mesh(verts.astype(np.float32), idx)
+    po = xatlas.PackOptions()
+    po.texels_per_unit = float(density)
+    po.padding = 0
+    po.bilinear = False
+    po.blockAlign = False
+    co = xatlas.ChartOptions()
+    atlas.generate(co, po)
+    vmap, oidx, ouv = atlas[0]
+    _, chart_of_vertex = atlas.get_mesh_vertex_assignment(0)
+    if oidx.shape[0] != t:
+        raise RuntimeError(f"xatlas returned {oidx.shape[0]} faces for {t}")
+    uv = ouv[oidx] * np.array([atlas.width, atlas.height], np.float64)
+    chart = chart_of_vertex[oidx[:, 0]].astype(np.int64)
+    if (chart_of_vertex[oidx] != chart[:, None]).any() or (chart < 0).any() or (
+            chart == 0xFFFFFFFF).any():
+        raise RuntimeError("xatlas left faces without a chart")
+    # xatlas places charts in one atlas; the charts are re-packed by gpubake
+    return uv, chart
+
+
+def box_unwrap(pos: np.ndarray, density: float) -> tuple[np.ndarray, np.ndarray]:
+    """Fallback unwrap: faces grouped by dominant normal axis and connectivity,
+    each group projected onto its axis plane. Returns (uv (t,3,2) texels, chart (t,))."""
+    t = pos.shape[0]
+    n = np.cross(pos[:, 1] - pos[:, 0], pos[:, 2] - pos[:, 0])
+    ax = np.argmax(np.abs(n), axis=1)
+    sign = np.sign(n[np.arange(t), ax]) >= 0
+    cls = ax * 2 + sign
+    verts, inv = _weld(pos.reshape(-1, 3))
+    vid = inv.reshape(t, 3)
+    # separate classes: offset vertex ids per class so groups never merge across classes
+    lab = _components(vid + cls[:, None] * verts.shape[0], verts.shape[0] * 6)
+    uv = np.zeros((t, 3, 2))
+    for a in range(3):
+        sel = ax == a
+        other = [i for i in range(3) if i != a]
+        uv[sel] = pos[sel][:, :, other]
+    # mirror negative-facing groups so every face keeps a positive orientation
+    flipu = ~sign
+    uv[flipu, :, 0] *= -1
+    return uv * density, lab
+
+
+def _run_xatlas(jobs: list[tuple[np.ndarray, float]], opts: LayoutOptions,
+                warnings: list[str], names: list[str]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Run xatlas on each job in worker processes; a crash or time-out falls back."""
+    results: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(jobs)
+    workers = opts.workers or min(len(jobs), os.cpu_count() or 1)
+    pending = [i for i in range(len(jobs)) if jobs[i][0].shape[0] > 0]
+    ctx = mp.get_context("fork" if hasattr(os, "fork") else "spawn")
+    attempt_single = False
+    while pending:
+        pool = cf.ProcessPoolExecutor(max_workers=1 if attempt_single else workers,
+                                      mp_context=ctx)
+        batch = pending[:1] if attempt_single else pending
+        futs = {pool.submit(_xatlas_job, jobs[i]): i for i in batch}
+        failed = []
+        broken = False
+        try:
+            for fut in cf.as_completed(futs, timeout=opts.xatlas_timeout_s * max(
+                    1, len(batch) / workers)):
+                i = futs[fut]
+                try:
+                    results[i] = fut.result()
+                except cf.process.BrokenProcessPool:
+                    broken = True
+                    failed.append(i)
+                except Exception as exc:  # noqa: BLE001
+                    warnings.append(f"xatlas failed on {names[i]} ({exc}); box projection used")
+                    results[i] = box_unwrap(*jobs[i])
+        except cf.TimeoutError:
+            broken = True
+            failed.extend(i for f, i in futs.items() if not f.done())
+        finally:
+            if broken:
+                for p in list(getattr(pool, "_processes", {}).values()):
+                    p.kill()
+            pool.shutdown(wait=not broken, cancel_futures=True)
+        done = {i for i in batch if results[i] is not None}
+        if attempt_single:
+            i = batch[0]
+            if i not in done:
+                warnings.append(f"xatlas crashed or timed out on {names[i]}; box projection used")
+                results[i] = box_unwrap(*jobs[i])
+            pending = [j for j in pending if j != i]
+        else:
+            pending = [j for j in pending if results[j] is None]
+            attempt_single = bool(pending)
+    return [r if r is not None else (np.zeros((0, 3, 2)), np.zeros(0, np.int64)) for r in results]
+
+
+def _uv1_charts(uv1: np.ndarray, pos: np.ndarray, density: float) -> tuple[np.ndarray, np.ndarray]:
+    """Charts = connected islands of TEXCOORD_1; scaled so the chart has ``density``."""
+    t = uv1.shape[0]
+    _, inv = _weld(uv1.reshape(-1, 2))
+    lab = _components(inv.reshape(t, 3), inv.max() + 1)
+    a3 = np.bincount(lab, _tri_area3(pos))
+    a2 = np.bincount(lab, _tri_area2(uv1))
+    scale = density * np.sqrt(np.divide(a3, a2, out=np.zeros_like(a3), where=a2 > 0))
+    return uv1 * scale[lab][:, None, None], lab
+
+
+def make_layout(scene: Scene, opts: LayoutOptions) -> Layout:
+    """Build faces and charts and pack them into pages of ``opts.atlas_size``."""
+    warnings: list[str] = []
+    a3 = _tri_area3(scene.positions)
+    dens_t = triangle_density(scene, opts)
+    limit = opts.atlas_size - 2 * opts.padding
+    if limit < 1:
+        raise LayoutError(f"--atlas-size {opts.atlas_size} leaves no room for --padding "
+                          f"{opts.padding}")
+
+    tri_l, side_l, uv_l, chart_l, dens_l = [], [], [], [], []
+    nchart = 0
+    jobs, job_obj = [], []
+    for oi, info in enumerate(scene.meshes):
+        sl = slice(info.first_triangle, info.first_triangle + info.triangle_count)
+        keep = np.nonzero(a3[sl] > 0)[0] + info.first_triangle
+        if keep.size == 0:
+            continue
+        density = float(dens_t[keep].max())
+        if not info.has_uv1:
+            # centre the object: float32 in xatlas must not lose world offsets of 1e6 m
+            p = scene.positions[keep]
+            jobs.append((p - p.reshape(-1, 3).mean(axis=0), density))
+            job_obj.append((oi, keep, density))
+        else:
+            uv, lab = _uv1_charts(scene.uv1[keep], scene.positions[keep], density)
+            tri_l.append(keep)
+            uv_l.append(uv)
+            chart_l.append(lab + nchart)
+            dens_l.append(np.full(lab.max() + 1, density))
+            nchart += lab.max() + 1
+    if jobs:
+        res = _run_xatlas(jobs, opts, warnings, [scene.meshes[o].name for o, _, _ in job_obj])
+        for (oi, keep, density), (uv, lab) in zip(job_obj, res):
+            _, lab = np.unique(lab, return_inverse=True)
+            lab = lab.reshape(-1)
+            tri_l.append(keep)
+            uv_l.append(uv)
+            chart_l.append(lab + nchart)
+            dens_l.append(np.full(lab.max() + 1, density))
+            nchart += lab.max() + 1
+    tri = np.concatenate(tri_l)
+    uv = np.concatenate(uv_l)
+    chart = np.concatenate(chart_l)
+    chart_density = np.concatenate(dens_l)
+    side = np.zeros(tri.shape[0], np.int8)
+
+    # negative sides: a reversed copy of the chart with its own texels
+    mats = scene.materials
+    two = np.array([mats[scene.meshes[m].material].double_sided and (
+        scene.meshes[m].has_e_neg or mats[scene.meshes[m].material].ktd > 0)
+        for m in range(len(scene.meshes))], bool)
+    back = two[scene.mesh[tri]]
+    if back.any():
+        bc, binv = np.unique(chart[back], return_inverse=True)
+        tri = np.concatenate([tri, tri[back]])
+        # mirror u so the reversed face is counter-clockwise seen from the back
+        buv = uv[back][:, [0, 2, 1]].copy()
+        buv[:, :, 0] *= -1
+        uv = np.concatenate([uv, buv])
+        chart = np.concatenate([chart, nchart + binv.reshape(-1)])
+        chart_density = np.concatenate([chart_density, chart_density[bc]])
+        side = np.concatenate([side, np.ones(int(back.sum()), np.int8)])
+        nchart += bc.size
+
+    # chart rectangles; clamp charts that would exceed a page
+    cmin = np.full((nchart, 2), np.inf)
+    cmax = np.full((nchart, 2), -np.inf)
+    flat_c = np.repeat(chart, 3)
+    np.minimum.at(cmin, flat_c, uv.reshape(-1, 2))
+    np.maximum.at(cmax, flat_c, uv.reshape(-1, 2))
+    ext = cmax - cmin
+    big = ext.max(axis=1)
+    over = big > limit - 1
+    scale = np.ones(nchart)
+    if over.any():
+        scale[over] = (limit - 1) / big[over]
+        for c in np.nonzero(over)[0][:20]:
+            warnings.append(
+                f"chart {c} of {scene.meshes[scene.mesh[tri[chart == c][0]]].name!r} needs "
+                f"{big[c]:.0f} texels > page {limit}: density capped from "
+                f"{chart_density[c]:.1f} to {chart_density[c] * scale[c]:.1f} texels/m")
+        chart_density = chart_density * scale
+    local = (uv - cmin[chart][:, None, :]) * scale[chart][:, None, None]
+    ext = ext * scale[:, None]
+    cw = np.maximum(1, np.ceil(ext[:, 0])).astype(np.int64)
+    ch = np.maximum(1, np.ceil(ext[:, 1])).astype(np.int64)
+    packing = pack_rects(cw, ch, opts.atlas_size, opts.padding)
+    xy = local + np.stack([packing.x, packing.y], axis=1)[chart][:, None, :]
+    face_page = packing.page[chart].astype(np.int32)
+    # draw order: by (page, material, source triangle, side)
+    order = np.lexsort((side, tri, scene.material[tri], face_page))
+    return Layout(
+        face_tri=tri[order].astype(np.int32), face_side=side[order],
+        face_page=face_page[order], face_xy=xy[order].astype(np.float32),
+        face_chart=chart[order].astype(np.int32), chart_page=packing.page.astype(np.int32),
+        chart_rect=np.stack([packing.x, packing.y, cw, ch], axis=1).astype(np.int32),
+        chart_density=chart_density, page_sizes=np.asarray(packing.page_sizes, np.int32),
+        padding=opts.padding, warnings=tuple(warnings))
+
+
+def uv0_offset(uv0: np.ndarray, wrap_s: np.ndarray, wrap_t: np.ndarray) -> np.ndarray:
+    """Whole-period shift per face keeping the texture lookup unchanged.
+
+    uv0: (F, 3, 2) float64; wrap_s/t: (F,) GL wrap enums. REPEAT shifts by
+    floor(min), MIRRORED_REPEAT by an even integer, CLAMP_TO_EDGE not at all.
+    Returns (F, 1, 2) float64 offsets to subtract.
+    """
+    from .stages import MIRRORED_REPEAT, REPEAT
+
+    lo = np.floor(uv0.min(axis=1))  # (F, 2)
+    off = np.zeros_like(lo)
+    for k, wrap in enumerate((wrap_s, wrap_t)):
+        off[:, k] = np.where(wrap == REPEAT, lo[:, k],
+                             np.where(wrap == MIRRORED_REPEAT, 2 * np.floor(lo[:, k] / 2), 0))
+    return off[:, None, :]
+
+
+def face_data(scene: Scene, layout: Layout, faces: np.ndarray | slice = slice(None)) -> FaceData:
+    """Gather the bake inputs of ``faces`` (default: all) of a layout."""
+    tri = layout.face_tri[faces]
+    side = layout.face_side[faces].astype(bool)
+    rev = np.where(side[:, None], np.array([0, 2, 1]), np.array([0, 1, 2]))
+    rows = tri[:, None]
+    ep = scene.e_pos[rows, rev]
+    en = scene.e_neg[rows, rev]
+    e_front = np.where(side[:, None, None], en, ep)
+    e_back = np.where(side[:, None, None], ep, en)
+    uv0 = scene.uv0[rows, rev]
+    mat = scene.material[tri]
+    tex_of = np.array([m.texture if m.texture is not None else -1 for m in scene.materials])
+    ws = np.array([scene.textures[t].wrap_s if t >= 0 else 0 for t in tex_of])[mat]
+    wt = np.array([scene.textures[t].wrap_t if t >= 0 else 0 for t in tex_of])[mat]
+    uv0 = uv0 - uv0_offset(uv0, ws, wt)
+    return FaceData(xy=layout.face_xy[faces], e_front=e_front.astype(np.float32),
+                    e_back=e_back.astype(np.float32), uv0=uv0.astype(np.float32),
+                    material=mat.astype(np.int32))
+
+
+def page_faces(layout: Layout, page: int) -> slice:
+    """Faces are sorted by page: the contiguous slice of ``page``'s faces."""
+    lo, hi = np.searchsorted(layout.face_page, [page, page + 1])
+    return slice(int(lo), int(hi))
+
+
+def world_area_per_texel(scene: Scene, layout: Layout) -> np.ndarray:
+    """(C,) float64 square metres per texel of each chart (1 / density^2)."""
+    return 1.0 / np.maximum(layout.chart_density, 1e-30) ** 2
+

@@ -1,0 +1,378 @@
+"""The bake pipeline, top to bottom: load -> layout -> bake -> colour -> pack -> export.
+
+Each stage is a function over plain arrays (see :mod:`gpubake.stages`). The
+output folder is written under a temporary name beside it and renamed into
+place when complete, so an interrupted bake never leaves a half-written one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .exchange.gltf import load_gltf
+from .exchange.images import write_image
+from .layout import LayoutOptions, face_data, make_layout, page_faces
+from .stages import BakedPage, ExportMesh, Layout, Scene
+from .summary import scene_summary
+
+
+@dataclass(frozen=True)
+class BakeOptions:
+    layout: LayoutOptions = field(default_factory=LayoutOptions)
+    backend: str = "gl"  # "gl" or "reference"
+    gl_backend: str = "auto"  # "auto", "egl", "osmesa"
+    device: int | None = None
+    formats: tuple[str, ...] = ("vrml",)
+    tonemap: str = "reinhard"
+    exposure: float | None = None
+    hdr: bool = False
+    check: bool = False
+    gzip: bool = False
+    collision: bool = True
+    quiet: bool = False
+
+
+class Progress:
+    """One-line progress bars on stderr (silenced by -q or when not a TTY in CI)."""
+
+    def __init__(self, quiet: bool) -> None:
+        self.quiet = quiet
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        if self.quiet:
+            return
+        width = 30
+        fill = int(width * done / max(total, 1))
+        end = "\n" if done >= total else ""
+        sys.stderr.write(f"\r{stage:<8} [{'#' * fill}{'.' * (width - fill)}] {done}/{total}{end}")
+        sys.stderr.flush()
+
+
+# ---------------------------------------------------------------- bake
+def make_baker(scene: Scene, opts: BakeOptions):
+    """A callable (page index, size, FaceData, first face) -> BakedPage for the backend."""
+    if opts.backend == "reference":
+        from . import reference
+
+        def bake(index, size, faces, first_face):
+            L, covered, owner, _area = reference.bake_page(
+                faces.xy, faces.e_front, faces.e_back, faces.uv0, faces.material,
+                scene.materials, scene.textures, size[0], size[1])
+            owner = np.where(owner >= 0, owner + first_face, -1).astype(np.int32)
+            return BakedPage(index, L.astype(np.float32), covered, owner)
+
+        return bake, "numpy-reference (float64)"
+    from .gl.bake import GLBaker
+    from .gl.context import get_context, renderer_string
+
+    ctx = get_context(opts.gl_backend, opts.device)
+    baker = GLBaker(ctx, scene.materials, scene.textures)
+    return (lambda i, size, faces, first: baker.bake_page(i, size, faces, first)), \
+        renderer_string(ctx)
+
+
+def texel_weights(layout: Layout, owner: np.ndarray) -> np.ndarray:
+    """World area (m^2) represented by each texel of a page: 1/density^2 of its chart."""
+    area = 1.0 / np.maximum(layout.chart_density, 1e-30) ** 2
+    w = np.zeros(owner.shape, np.float64)
+    cov = owner >= 0
+    w[cov] = area[layout.face_chart[owner[cov]]]
+    return w
+
+
+# ---------------------------------------------------------------- export
+def export_mesh(scene: Scene, layout: Layout, page_files: tuple[str, ...]) -> ExportMesh:
+    side = layout.face_side.astype(bool)
+    rev = np.where(side[:, None], np.array([0, 2, 1]), np.array([0, 1, 2]))
+    pos = scene.positions[layout.face_tri[:, None], rev]
+    sizes = layout.page_sizes[layout.face_page].astype(np.float64)  # (F, 2)
+    uv = layout.face_xy.astype(np.float64) / sizes[:, None, :]
+    return ExportMesh(positions=pos, page_uv=uv, page=layout.face_page,
+                      object_id=scene.mesh[layout.face_tri],
+                      object_names=tuple(m.name for m in scene.meshes),
+                      page_files=page_files, page_sizes=layout.page_sizes, camera=scene.camera)
+
+
+def _export(scene: Scene, layout: Layout, files: tuple[str, ...], stage_dir: Path,
+            stem: str, opts: BakeOptions) -> list[str]:
+    mesh = export_mesh(scene, layout, files)
+    written: list[str] = []
+    solid = True  # both sides of two-sided surfaces whose sides differ are separate faces
+    for fmt in opts.formats:
+        if fmt == "vrml":
+            from .exchange.vrml import write_vrml
+
+            ext = ".wrz" if opts.gzip else ".wrl"
+            written += write_vrml(stage_dir / f"{stem}{ext}", mesh, gzip=opts.gzip,
+                                  collision=opts.collision, solid=solid)
+        elif fmt in ("x3d", "x3dv"):
+            from .exchange.x3d import write_x3d
+
+            written += write_x3d(stage_dir / f"{stem}.x3dv", mesh, encoding="classic",
+                                 solid=solid)
+            if fmt == "x3d":
+                written += write_x3d(stage_dir / f"{stem}.x3d", mesh, encoding="xml",
+                                     solid=solid)
+        elif fmt in ("gltf", "glb"):
+            from .exchange.gltf_out import write_glb
+
+            written += write_glb(stage_dir / f"{stem}.glb", mesh)
+    return [os.path.basename(str(w)) for w in written]
+
+
+# ---------------------------------------------------------------- output folder
+def _stage_dir(outdir: Path) -> Path:
+    outdir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = outdir.parent / f".{outdir.name}.partial-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    return tmp
+
+
+def _commit_dir(tmp: Path, outdir: Path) -> None:
+    """Move the finished folder into place; the previous output stays complete until then."""
+    if outdir.exists():
+        old = outdir.parent / f".{outdir.name}.old-{os.getpid()}"
+        os.replace(outdir, old)
+        os.replace(tmp, outdir)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(tmp, outdir)
+
+
+# ---------------------------------------------------------------- main entry
+def bake(scene_path: str | os.PathLike, outdir: str | os.PathLike,
+         opts: BakeOptions = BakeOptions()) -> dict:
+    """Bake a scene into ``outdir``; returns the report (also written as report.json)."""
+    from . import colour, post
+
+    progress = Progress(opts.quiet)
+    timings: dict[str, float] = {}
+    t_all = time.perf_counter()
+
+    t = time.perf_counter()
+    scene = load_gltf(scene_path)  # validates everything before any work
+    timings["load"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    layout = make_layout(scene, opts.layout)
+    timings["layout"] = time.perf_counter() - t
+
+    outdir = Path(outdir)
+    stem = Path(scene_path).stem
+    stage = _stage_dir(outdir)
+    try:
+        report = _bake_into(scene, layout, stage, stem, opts, progress, timings, colour, post)
+        report["timings_s"]["total"] = time.perf_counter() - t_all
+        (stage / "report.json").write_text(json.dumps(report, indent=2, default=_json_default))
+        _commit_dir(stage, outdir)
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+    return report
+
+
+def _json_default(o):
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(type(o))
+
+
+def _bake_into(scene, layout, stage, stem, opts, progress, timings, colour, post) -> dict:
+    bake_page, renderer = make_baker(scene, opts)
+    npages = layout.page_count
+    spill = stage / ".float"
+    spill.mkdir()
+
+    # pass 1: bake each page, spill the float page, accumulate scene statistics
+    t = time.perf_counter()
+    stats_acc = colour.StatsAccumulator()
+    covered_total = 0
+    check = CheckAccumulator(scene, layout) if opts.check else None
+    page_cover = []
+    for p in range(npages):
+        sl = page_faces(layout, p)
+        faces = face_data(scene, layout, sl)
+        size = tuple(int(v) for v in layout.page_sizes[p])
+        page = bake_page(p, size, faces, sl.start)
+        w = texel_weights(layout, page.owner)
+        stats_acc.add(page.luminance, page.covered, w)
+        covered_total += int(page.covered.sum())
+        page_cover.append(int(page.covered.sum()))
+        np.save(spill / f"{p}.npy", np.concatenate(
+            [page.luminance, page.owner[:, :, None].view(np.float32)], axis=2))
+        if check is not None:
+            check.add(p, size, faces, sl.start, page)
+        progress("bake", p + 1, npages)
+    timings["bake"] = time.perf_counter() - t
+    stats = stats_acc.result()
+
+    # pass 2: gutter (in float), tone map, 8-bit, write pages
+    t = time.perf_counter()
+    files = []
+    hdr_files = []
+    op = colour.make_operator(opts.tonemap, stats, exposure=opts.exposure)
+    t_pack = 0.0
+    for p in range(npages):
+        arr = np.load(spill / f"{p}.npy")
+        lum = np.ascontiguousarray(arr[:, :, :3])
+        owner = np.ascontiguousarray(arr[:, :, 3]).view(np.int32)
+        covered = owner >= 0
+        tp = time.perf_counter()
+        chart_id = np.where(covered, layout.face_chart[np.maximum(owner, 0)], -1)
+        filled = post.fill_gutter(lum, covered, chart_id=chart_id)
+        t_pack += time.perf_counter() - tp
+        disp = colour.apply_operator(op, filled)
+        img = post.dither_to_uint8(disp)
+        name = f"atlas_{p:03d}.png"
+        write_image(str(stage / name), img)
+        files.append(name)
+        if opts.hdr:
+            hname = f"atlas_{p:03d}.exr"
+            rgba = np.concatenate([filled, covered[:, :, None].astype(np.float32)], axis=2)
+            write_image(str(stage / hname), rgba.astype(np.float32))
+            hdr_files.append(hname)
+        (spill / f"{p}.npy").unlink()
+        progress("color", p + 1, npages)
+    spill.rmdir()
+    timings["color"] = time.perf_counter() - t - t_pack
+    timings["pack"] = t_pack
+
+    t = time.perf_counter()
+    exported = _export(scene, layout, tuple(files), stage, stem, opts)
+    timings["export"] = time.perf_counter() - t
+
+    page_texels = [int(w * h) for w, h in layout.page_sizes]
+    report = {
+        "gpubake_version": __version__,
+        "input": scene_summary(scene),
+        "renderer": renderer,
+        "backend": opts.backend,
+        "atlases": {
+            "count": npages, "files": files, "hdr_files": hdr_files,
+            "sizes": layout.page_sizes.tolist(),
+            "utilisation": [c / n for c, n in zip(page_cover, page_texels)],
+            "utilisation_overall": covered_total / max(sum(page_texels), 1),
+            "covered_texels": covered_total,
+        },
+        "layout": {
+            "faces": layout.face_count,
+            "back_faces": int(layout.face_side.sum()),
+            "charts": int(layout.chart_rect.shape[0]),
+            "padding": layout.padding,
+            "density_texels_per_m": {
+                "min": float(layout.chart_density.min()),
+                "max": float(layout.chart_density.max()),
+                "median": float(np.median(layout.chart_density)),
+            },
+            "density_per_material": _density_per_material(scene, layout),
+            "warnings": list(layout.warnings),
+        },
+        "tonemap": colour.describe_operator(op, stats),
+        "outputs": exported,
+        "timings_s": timings,
+        "options": _options_dict(opts),
+    }
+    if check is not None:
+        report["check"] = check.result()
+    return report
+
+
+def _density_per_material(scene: Scene, layout: Layout) -> dict:
+    out = {}
+    fmat = scene.material[layout.face_tri]
+    for i, m in enumerate(scene.materials):
+        charts = np.unique(layout.face_chart[fmat == i])
+        if charts.size:
+            d = layout.chart_density[charts]
+            out[m.name] = {"min": float(d.min()), "max": float(d.max())}
+    return out
+
+
+def _options_dict(opts: BakeOptions) -> dict:
+    d = asdict(opts)
+    d["formats"] = list(opts.formats)
+    return d
+
+
+# ---------------------------------------------------------------- --check
+class CheckAccumulator:
+    """Bakes each page again with the float64 reference and compares."""
+
+    def __init__(self, scene: Scene, layout: Layout) -> None:
+        from .tolerances import TOL
+
+        self.scene = scene
+        self.layout = layout
+        self.tol = TOL
+        self.rel: list[np.ndarray] = []
+        self.n = {"covered_gpu": [0, 0], "covered_ref": [0, 0], "mismatch": 0,
+                  "mismatch_area_max": 0.0, "owner_differs": 0}
+        self.worst = (-1.0, None)
+
+    def add(self, p: int, size, faces, first_face: int, page: BakedPage) -> None:
+        from . import reference
+
+        L, covered, owner, area = reference.bake_page(
+            faces.xy, faces.e_front, faces.e_back, faces.uv0, faces.material,
+            self.scene.materials, self.scene.textures, size[0], size[1])
+        side = self.layout.face_side
+        for s in (0, 1):
+            g = page.covered & (side[np.maximum(page.owner, 0)] == s)
+            r = covered & (side[np.maximum(owner + first_face, 0)] == s)
+            self.n["covered_gpu"][s] += int(g.sum())
+            self.n["covered_ref"][s] += int(r.sum())
+        mism = page.covered != covered
+        self.n["mismatch"] += int(mism.sum())
+        if mism.any():
+            self.n["mismatch_area_max"] = max(self.n["mismatch_area_max"],
+                                              float(area[mism & covered].max(initial=0.0)))
+        both = page.covered & covered
+        self.n["owner_differs"] += int((both & (page.owner != owner + first_face)).sum())
+        scale = float(np.abs(L).max(initial=0.0))
+        den = np.maximum(np.abs(L), self.tol.rel_floor * scale)
+        err = np.zeros(L.shape[:2])
+        bb = both & (den.max(axis=2) > 0)
+        if bb.any():
+            e = (np.abs(page.luminance.astype(np.float64) - L) / np.where(den > 0, den, 1)).max(
+                axis=2)
+            err[bb] = e[bb]
+            self.rel.append(err[bb])
+            j = np.unravel_index(np.argmax(np.where(bb, err, -1)), err.shape)
+            if err[j] > self.worst[0]:
+                self.worst = (float(err[j]), {"page": p, "x": int(j[1]), "y": int(j[0]),
+                                              "gpu": page.luminance[j].tolist(),
+                                              "reference": L[j].tolist()})
+
+    def result(self) -> dict:
+        rel = np.concatenate(self.rel) if self.rel else np.zeros(1)
+        return {
+            "covered_texels_gpu": {"front": self.n["covered_gpu"][0],
+                                   "back": self.n["covered_gpu"][1]},
+            "covered_texels_reference": {"front": self.n["covered_ref"][0],
+                                         "back": self.n["covered_ref"][1]},
+            "coverage_mismatch": self.n["mismatch"],
+            "coverage_mismatch_max_area": self.n["mismatch_area_max"],
+            "owner_differs": self.n["owner_differs"],
+            "rel_error_max": float(rel.max()),
+            "rel_error_p999": float(np.percentile(rel, 99.9)),
+            "worst_texel": self.worst[1],
+            "tolerances": asdict(self.tol),
+        }
+
+
+__all__ = ["BakeOptions", "bake", "scene_summary", "export_mesh", "replace"]

@@ -1,0 +1,35 @@
+"""Accuracy tolerances, in one place, each justified by the arithmetic."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    # GPU (float32) vs reference (float64) luminance, relative, 99.9th percentile.
+    # L = color*tex*(kd*E+ + ktd*E-)/pi + ...: about 10 float32 roundings
+    # (barycentrics, 3-term sums, bilinear weights, products), each <= 2^-24
+    # = 6e-8 relative; plus the barycentrics of a clamped sample point, whose
+    # error is relative to the triangle's extent (~1e-7 of the page coordinate
+    # 2048 -> 1.2e-4 texel, over a triangle of >= 1 texel). 1e-5 leaves a
+    # margin of ~10x over the typical worst case.
+    rel_p999: float = 1e-5
+    # Maximum relative error: the clamped-point case on slivers and texels
+    # where the illuminance varies by orders of magnitude across a triangle.
+    rel_max: float = 1e-4
+    # Relative errors are measured against max(|L_ref|, rel_floor * L_scale),
+    # L_scale being the largest |L_ref| of the owning face's page: float32 keeps
+    # 24 bits relative to the largest term of a sum, not to a cancelled result.
+    rel_floor: float = 1e-6
+    # Coverage: texels that the GPU and the exact clipping disagree on may
+    # only be ties, i.e. exact intersection area below this (texel^2)...
+    tie_area: float = 1e-6
+    # ...and at most this fraction of the covered texels.
+    coverage_mismatch_fraction: float = 1e-4
+    # Shader tone mapping vs its NumPy twin, in 8-bit steps: float32 vs
+    # float64 before rounding can flip a value that lands on x.5 by one step.
+    tonemap_lsb: int = 1
+
+
+TOL = Tolerances()

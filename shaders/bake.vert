@@ -1,0 +1,25 @@
+// Pass-through: the geometry shader needs the whole triangle.
+in vec2 in_xy;
+in vec3 in_ep;
+out vec2 v_xy;
+out vec3 v_ep;
+#ifdef TRANSMISSIVE
+in vec3 in_en;
+out vec3 v_en;
+#endif
+#ifdef TEXTURED
+in vec2 in_uv;
+out vec2 v_uv;
+#endif
+
+void main() {
+    v_xy = in_xy;
+    v_ep = in_ep;
+#ifdef TRANSMISSIVE
+    v_en = in_en;
+#endif
+#ifdef TEXTURED
+    v_uv = in_uv;
+#endif
+    gl_Position = vec4(0.0);
+}
