@@ -24,7 +24,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import LayoutError
-from .pack import pack_rects
 from .stages import FaceData, Layout, Scene
 
 
@@ -285,6 +284,8 @@ def make_layout(scene: Scene, opts: LayoutOptions) -> Layout:
     ext = ext * scale[:, None]
     cw = np.maximum(1, np.ceil(ext[:, 0])).astype(np.int64)
     ch = np.maximum(1, np.ceil(ext[:, 1])).astype(np.int64)
+    from .pack import pack_rects
+
     packing = pack_rects(cw, ch, opts.atlas_size, opts.padding)
     xy = local + np.stack([packing.x, packing.y], axis=1)[chart][:, None, :]
     face_page = packing.page[chart].astype(np.int32)

@@ -154,8 +154,6 @@ def _commit_dir(tmp: Path, outdir: Path) -> None:
 def bake(scene_path: str | os.PathLike, outdir: str | os.PathLike,
          opts: BakeOptions = BakeOptions()) -> dict:
     """Bake a scene into ``outdir``; returns the report (also written as report.json)."""
-    from . import colour, post
-
     progress = Progress(opts.quiet)
     timings: dict[str, float] = {}
     t_all = time.perf_counter()
@@ -172,7 +170,7 @@ def bake(scene_path: str | os.PathLike, outdir: str | os.PathLike,
     stem = Path(scene_path).stem
     stage = _stage_dir(outdir)
     try:
-        report = _bake_into(scene, layout, stage, stem, opts, progress, timings, colour, post)
+        report = _bake_into(scene, layout, stage, stem, opts, progress, timings)
         report["timings_s"]["total"] = time.perf_counter() - t_all
         (stage / "report.json").write_text(json.dumps(report, indent=2, default=_json_default))
         _commit_dir(stage, outdir)
@@ -192,7 +190,9 @@ def _json_default(o):
     raise TypeError(type(o))
 
 
-def _bake_into(scene, layout, stage, stem, opts, progress, timings, colour, post) -> dict:
+def _bake_into(scene, layout, stage, stem, opts, progress, timings) -> dict:
+    from . import colour, post
+
     bake_page, renderer = make_baker(scene, opts)
     npages = layout.page_count
     spill = stage / ".float"
