@@ -334,7 +334,7 @@ def face_data(scene: Scene, layout: Layout, faces: np.ndarray | slice = slice(No
     wt = np.array([scene.textures[t].wrap_t if t >= 0 else 0 for t in tex_of])[mat]
     uv0 = uv0 - uv0_offset(uv0, ws, wt)
     return FaceData(xy=layout.face_xy[faces], e_front=e_front.astype(np.float32),
-                    e_back=e_back.astype(np.float32), uv0=uv0.astype(np.float32),
+                    e_back=e_back.astype(np.float32), uv0=uv0,
                     material=mat.astype(np.int32))
 
 

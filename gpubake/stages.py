@@ -192,8 +192,9 @@ class FaceData:
 
     xy:    (F, 3, 2) float32 page texel coordinates.
     e_front/e_back: (F, 3, 3) float32 illuminance of the shown side / the other side.
-    uv0:   (F, 3, 2) float32, TEXCOORD_0 shifted per face by a whole number of
-           texture periods (keeps float32 precision for tiled textures).
+    uv0:   (F, 3, 2) float64, TEXCOORD_0 shifted per face by a whole number of
+           texture periods (the GL bake further splits it into whole texture
+           pixels and a float32 remainder, see gl.bake.texture_pixel_coords).
     material: (F,) int32.
     """
 

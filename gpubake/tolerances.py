@@ -27,6 +27,11 @@ class Tolerances:
     tie_area: float = 1e-6
     # ...and at most this fraction of the covered texels.
     coverage_mismatch_fraction: float = 1e-4
+    # Texels a sliver only grazes (owner's intersection area < tie_area): the
+    # nearest point is then a near-tie between two almost parallel edges, which
+    # float32 cannot resolve; the two candidates differ by the attribute's chord
+    # error over the edges, a few 1e-3 on adversarial slivers. Bounded, not exact.
+    tie_rel_max: float = 1e-2
     # Shader tone mapping vs its NumPy twin, in 8-bit steps: float32 vs
     # float64 before rounding can flip a value that lands on x.5 by one step.
     tonemap_lsb: int = 1

@@ -3,6 +3,7 @@
 //     (separating-axis test: axes x, y and the three edge normals);
 //  2. sample point: the texel centre, or, when outside, the nearest point of
 //     the triangle (barycentrics never extrapolated, all >= 0);
+//     texture: bilinear, wrap modes applied to integer texel indices;
 //  3. interpolation: E+, E- and TEXCOORD_0 = a v1 + b v2 + c v3;
 //  4. luminance: L = color tex(uv0) (kd E+ + ktd E-) / pi + color tex(uv0) SelfLum;
 //  5. ownership: depth = distance(centre, triangle) / 0.75 with GL_LESS, so
@@ -13,7 +14,8 @@ flat in vec3 g_ep[3];
 flat in vec3 g_en[3];
 #endif
 #ifdef TEXTURED
-flat in vec2 g_uv[3];
+flat in vec2 g_uv[3];   // texture pixel coordinates (u W - 0.5, v H - 0.5) minus g_uvbase
+flat in ivec2 g_uvbase;  // whole pixels taken out of g_uv per face (keeps float32 precision)
 uniform sampler2D u_tex;
 uniform ivec2 u_wrap;  // GL wrap enums for s and t
 #endif
@@ -33,54 +35,51 @@ layout(location = 1) out int o_face;
 
 const float INV_PI = 0.318309886183790671538;
 
-// Closest point of triangle (a, b, c) to the origin, as barycentrics
-// (Ericson, Real-Time Collision Detection, 5.1.5).
-vec3 closest_bary(vec2 a, vec2 b, vec2 c) {
-    vec2 ab = b - a, ac = c - a, ap = -a;
-    float d1 = dot(ab, ap), d2 = dot(ac, ap);
-    if (d1 <= 0.0 && d2 <= 0.0) return vec3(1.0, 0.0, 0.0);
-    vec2 bp = -b;
-    float d3 = dot(ab, bp), d4 = dot(ac, bp);
-    if (d3 >= 0.0 && d4 <= d3) return vec3(0.0, 1.0, 0.0);
-    float vc = d1 * d4 - d3 * d2;
-    if (vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0) {
-        float v = d1 / (d1 - d3);
-        return vec3(1.0 - v, v, 0.0);
+// Barycentrics of the point of triangle (r0, r1, r2) nearest to the origin (the
+// texel centre; all coordinates are relative to it, so they are small and
+// float32 keeps their precision). Inside: the normalised edge functions.
+// Outside: the nearest of the three clamped projections onto the edges.
+vec3 nearest_bary(vec2 r0, vec2 r1, vec2 r2, float s) {
+    vec3 w = s * vec3(r1.x * r2.y - r1.y * r2.x, r2.x * r0.y - r2.y * r0.x,
+                      r0.x * r1.y - r0.y * r1.x);
+    if (w.x >= 0.0 && w.y >= 0.0 && w.z >= 0.0) return w / (w.x + w.y + w.z);
+    vec2 R[3] = vec2[3](r0, r1, r2);
+    float best = 1e30;
+    vec3 bw = vec3(1.0, 0.0, 0.0);
+    for (int e = 0; e < 3; ++e) {
+        vec2 a = R[e], d = R[(e + 1) % 3] - R[e];
+        float dd = dot(d, d);
+        float t = dd > 0.0 ? clamp(-dot(a, d) / dd, 0.0, 1.0) : 0.0;
+        vec2 q = a + t * d;
+        float q2 = dot(q, q);
+        if (q2 < best) {
+            best = q2;
+            bw = vec3(0.0);
+            bw[e] = 1.0 - t;
+            bw[(e + 1) % 3] = t;
+        }
     }
-    vec2 cp = -c;
-    float d5 = dot(ab, cp), d6 = dot(ac, cp);
-    if (d6 >= 0.0 && d5 <= d6) return vec3(0.0, 0.0, 1.0);
-    float vb = d5 * d2 - d1 * d6;
-    if (vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0) {
-        float w = d2 / (d2 - d6);
-        return vec3(1.0 - w, 0.0, w);
-    }
-    float va = d3 * d6 - d5 * d4;
-    if (va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0) {
-        float w = (d4 - d3) / ((d4 - d3) + (d5 - d6));
-        return vec3(0.0, 1.0 - w, w);
-    }
-    float denom = 1.0 / (va + vb + vc);
-    float v = vb * denom, w = vc * denom;
-    return vec3(1.0 - v - w, v, w);
+    return bw;
 }
 
 #ifdef TEXTURED
+// i mod n for any sign of i (GLSL's % is undefined for negative operands)
+int pmod(int i, int n) { return i >= 0 ? i % n : (n - 1) - ((-i - 1) % n); }
+
 int wrap_index(int i, int n, int mode) {
     if (mode == 33071) return clamp(i, 0, n - 1);          // CLAMP_TO_EDGE
     if (mode == 33648) {                                    // MIRRORED_REPEAT
-        int m = ((i % (2 * n)) + 2 * n) % (2 * n);
+        int m = pmod(i, 2 * n);
         return m < n ? m : 2 * n - 1 - m;
     }
-    return ((i % n) + n) % n;                               // REPEAT
+    return pmod(i, n);                                      // REPEAT
 }
 
-vec3 sample_bilinear(vec2 uv) {
+vec3 sample_bilinear(vec2 x) {
     ivec2 size = textureSize(u_tex, 0);
-    vec2 x = uv * vec2(size) - 0.5;
     vec2 f0 = floor(x);
     vec2 f = x - f0;
-    ivec2 i0 = ivec2(f0);
+    ivec2 i0 = ivec2(f0) + g_uvbase;
     int xa = wrap_index(i0.x, size.x, u_wrap.x), xb = wrap_index(i0.x + 1, size.x, u_wrap.x);
     int ya = wrap_index(i0.y, size.y, u_wrap.y), yb = wrap_index(i0.y + 1, size.y, u_wrap.y);
     vec3 t00 = texelFetch(u_tex, ivec2(xa, ya), 0).rgb;
@@ -105,7 +104,7 @@ void main() {
         vec2 n = s * vec2(d.y, -d.x);
         if (-dot(n, R[e]) >= 0.5 * (abs(n.x) + abs(n.y))) discard;
     }
-    vec3 w = closest_bary(r0, r1, r2);
+    vec3 w = nearest_bary(r0, r1, r2, s);
     vec2 q = w.x * r0 + w.y * r1 + w.z * r2;
     gl_FragDepth = length(q) * (1.0 / 0.75);
 

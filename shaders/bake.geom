@@ -17,6 +17,7 @@ in vec3 v_en[];
 #endif
 #ifdef TEXTURED
 in vec2 v_uv[];
+flat in ivec2 v_uvbase[];
 #endif
 
 uniform vec2 u_page_size;
@@ -29,6 +30,7 @@ flat out vec3 g_en[3];
 #endif
 #ifdef TEXTURED
 flat out vec2 g_uv[3];
+flat out ivec2 g_uvbase;
 #endif
 flat out int g_face;
 
@@ -80,6 +82,9 @@ void main() {
             g_uv[j] = v_uv[j];
 #endif
         }
+#ifdef TEXTURED
+        g_uvbase = v_uvbase[0];
+#endif
         g_face = u_face_base + gl_PrimitiveIDIn;
         gl_Position = vec4(poly[idx] / u_page_size * 2.0 - 1.0, 0.0, 1.0);
         EmitVertex();

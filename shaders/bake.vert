@@ -9,7 +9,9 @@ out vec3 v_en;
 #endif
 #ifdef TEXTURED
 in vec2 in_uv;
+in ivec2 in_uvbase;
 out vec2 v_uv;
+flat out ivec2 v_uvbase;
 #endif
 
 void main() {
@@ -20,6 +22,7 @@ void main() {
 #endif
 #ifdef TEXTURED
     v_uv = in_uv;
+    v_uvbase = in_uvbase;
 #endif
     gl_Position = vec4(0.0);
 }

@@ -16,6 +16,23 @@ from ..stages import BakedPage, FaceData, Material, Texture
 from .programs import program
 
 
+def texture_pixel_coords(uv0: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray,
+                                                                       np.ndarray]:
+    """Split texture coordinates into float32 local pixel coordinates and an integer base.
+
+    uv0: (F, 3, 2) float64; size: (width, height). The continuous pixel
+    coordinate of bilinear filtering, ``x = u W - 0.5`` (``y = v H - 0.5``), is
+    computed in float64, and each face's whole-pixel floor of its minimum is
+    moved into an int32 base, so float32 only has to hold a face's own span:
+    tiled coordinates of 1e4 periods keep full precision.
+    Returns (local (F, 3, 2) float32, base (F, 2) int32).
+    """
+    x = np.asarray(uv0, np.float64) * np.asarray(size, np.float64) - 0.5
+    base = np.floor(x.min(axis=1))
+    local = (x - base[:, None, :]).astype(np.float32)
+    return local, base.astype(np.int32)
+
+
 class GLBaker:
     """Holds GL objects reused across pages (textures, framebuffers)."""
 
@@ -80,13 +97,16 @@ class GLBaker:
                 cols.append(faces.e_back[lo:hi])
                 names.append("in_en")
                 fmt.append("3f")
-            if "TEXTURED" in defs:
-                cols.append(faces.uv0[lo:hi])
-                names.append("in_uv")
-                fmt.append("2f")
             n = hi - lo
-            data = np.concatenate([c.reshape(n * 3, -1).astype(np.float32) for c in cols],
-                                  axis=1)
+            if "TEXTURED" in defs:
+                local, base = texture_pixel_coords(faces.uv0[lo:hi],
+                                                   self.textures[mat.texture].size)
+                cols.append(local)
+                cols.append(np.repeat(base[:, None, :], 3, axis=1).view(np.float32))
+                names += ["in_uv", "in_uvbase"]
+                fmt += ["2f", "2i"]
+            data = np.concatenate([c.reshape(n * 3, -1).astype(np.float32, copy=False)
+                                   for c in cols], axis=1)
             vbo = ctx.buffer(np.ascontiguousarray(data).tobytes())
             vao = ctx.vertex_array(prog, [(vbo, " ".join(fmt), *names)])
             prog["u_page_size"].value = size

@@ -57,7 +57,7 @@ class _OSMesaLoader:
 
 def _osmesa() -> moderngl.Context:
     loader = _OSMesaLoader()
-    ctx = moderngl.init_context(loader=loader)
+    ctx = moderngl.init_context(loader=loader) or moderngl.get_context()
     ctx._gpubake_osmesa = loader  # keep the ctypes objects alive with the context
     return ctx
 

@@ -1,0 +1,195 @@
+"""The GPU bake (GLSL on llvmpipe, float32) against the float64 NumPy reference."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gpubake import reference
+from gpubake.gl.bake import GLBaker
+from gpubake.stages import CLAMP_TO_EDGE, MIRRORED_REPEAT, REPEAT, FaceData, Material, Texture
+from gpubake.tolerances import TOL
+
+pytestmark = pytest.mark.gl
+
+
+def field(xy, phase):
+    """A smooth illuminance field sampled at the corners, as a lighting simulator gives:
+    a sliver's corners carry nearly equal values, as they do in real scenes."""
+    x, y = xy[..., 0].astype(np.float64), xy[..., 1].astype(np.float64)
+    ch = [1.0 + 0.6 * np.sin(x / 7.0 + phase + k) * np.cos(y / 5.0 - k) for k in range(3)]
+    return np.stack(ch, axis=-1)
+
+
+def smooth_texture(rng, h, w):
+    """A texture like a photograph: smooth content plus 5 % pixel noise."""
+    yy, xx = np.mgrid[0:h, 0:w]
+    base = [0.5 + 0.3 * np.sin(xx / 3.0 + k) * np.cos(yy / 4.0 + 2 * k) for k in range(3)]
+    px = np.stack(base, axis=-1) + rng.uniform(-0.05, 0.05, (h, w, 3))
+    return np.clip(px, 0, 1).astype(np.float32)
+
+
+def _faces(xy, rng, e_scale=100.0, mat=None, uv_scale=1.0, uv_offset=0.0):
+    f = xy.shape[0]
+    return FaceData(
+        xy=xy.astype(np.float32),
+        e_front=(field(xy, 0.0) * e_scale).astype(np.float32),
+        e_back=(field(xy, 1.3) * e_scale).astype(np.float32),
+        uv0=rng.uniform(0, 1, (f, 3, 2)) * uv_scale + uv_offset,
+        material=np.zeros(f, np.int32) if mat is None else mat)
+
+
+def _compare(ctx, faces, materials, textures, size):
+    baker = GLBaker(ctx, materials, textures)
+    page = baker.bake_page(0, size, faces)
+    L, covered, owner, area = reference.bake_page(
+        faces.xy, faces.e_front, faces.e_back, faces.uv0, faces.material, materials, textures,
+        *size)
+    return page, L, covered, owner, area
+
+
+def _rel(gpu, ref, mask):
+    scale = np.abs(ref).max()
+    den = np.maximum(np.abs(ref), TOL.rel_floor * scale)
+    den = np.where(den > 0, den, 1.0)
+    return (np.abs(gpu.astype(np.float64) - ref) / den).max(axis=2)[mask]
+
+
+def _assert_close(page, L, covered, owner, area):
+    mism = page.covered != covered
+    n = max(int(covered.sum()), 1)
+    assert mism.sum() <= TOL.coverage_mismatch_fraction * n + 0, (
+        f"{mism.sum()} coverage mismatches of {n}")
+    if mism.any():
+        # only ties: texels whose exact intersection area is below tie_area
+        assert np.all(area[mism & covered] < TOL.tie_area)
+    both = page.covered & covered
+    # texels whose square the owner touches with area < tie_area are ties of the
+    # coverage rule (a sliver grazing the square): where the nearest point is
+    # ambiguous to float32, two edges' candidates differ by the field's chord error
+    ties = area < TOL.tie_area
+    tie_rel = _rel(page.luminance, L, both & (page.owner == owner) & ties)
+    assert tie_rel.size == 0 or tie_rel.max() <= TOL.tie_rel_max, tie_rel.max()
+    rel = _rel(page.luminance, L, both & (page.owner == owner) & ~ties)
+    if rel.size:
+        assert np.percentile(rel, 99.9) <= TOL.rel_p999, np.percentile(rel, 99.9)
+        assert rel.max() <= TOL.rel_max, rel.max()
+
+
+def test_random_triangles_all_kinds(ctx):
+    rng = np.random.default_rng(7)
+    xy = reference.random_triangles(rng, 3000, 256, 256)
+    faces = _faces(xy, rng)
+    mats = [Material("m", color=(0.9, 0.7, 0.5), kd=0.8, ktd=0.3, self_luminance=(1, 2, 3))]
+    page, L, covered, owner, area = _compare(ctx, faces, mats, [], (256, 256))
+    _assert_close(page, L, covered, owner, area)
+    audit = reference.coverage_audit(faces.xy, 256, 256, page.owner)
+    assert audit["missed_over_threshold"] == 0, audit
+    assert audit["extra"] == 0, audit
+
+
+def test_random_vertex_values_on_well_shaped_triangles(ctx):
+    """Independent random values at every corner (no smooth field) on non-sliver triangles."""
+    rng = np.random.default_rng(8)
+    xy = reference.random_triangles(rng, 1500, 128, 128, kinds=("normal", "large", "edge"))
+    f = xy.shape[0]
+    faces = FaceData(xy.astype(np.float32),
+                     rng.uniform(0, 100, (f, 3, 3)).astype(np.float32),
+                     rng.uniform(0, 100, (f, 3, 3)).astype(np.float32),
+                     np.zeros((f, 3, 2)), np.zeros(f, np.int32))
+    mats = [Material("m", kd=0.6, ktd=0.4)]
+    _assert_close(*_compare(ctx, faces, mats, [], (128, 128)))
+
+
+@pytest.mark.parametrize("wrap", [REPEAT, CLAMP_TO_EDGE, MIRRORED_REPEAT])
+def test_textured_tiled_uv(ctx, wrap):
+    """uv0 up to 1e4 (tiled textures): the per-face integer shift keeps float32 exact."""
+    from gpubake.layout import uv0_offset
+
+    rng = np.random.default_rng(3)
+    xy = reference.random_triangles(rng, 800, 128, 128, kinds=("normal", "sliver", "subtexel"))
+    # uv0 an affine image of the page position, as on real surfaces (a sliver in the
+    # lightmap is a sliver in uv0 too), tiled up to 1e4 periods away from the origin
+    rot = rng.normal(size=(800, 2, 2)) * 0.05
+    raw = np.einsum("fij,fkj->fki", rot, xy.astype(np.float64))
+    raw = raw + rng.integers(0, 10_000, (800, 1, 2))
+    ws = np.full(800, wrap)
+    uv = raw - uv0_offset(raw, ws, ws)
+    tex = Texture("t", smooth_texture(rng, 17, 23), wrap, wrap)
+    faces = _faces(xy, rng)
+    faces = FaceData(faces.xy, faces.e_front, faces.e_back, uv, faces.material)
+    mats = [Material("m", kd=0.7, texture=0, self_luminance=(5, 5, 5))]
+    _assert_close(*_compare(ctx, faces, mats, [tex], (128, 128)))
+
+
+def test_illuminance_range_1e_6_to_1e9(ctx):
+    rng = np.random.default_rng(11)
+    xy = reference.random_triangles(rng, 1000, 128, 128)
+    faces = _faces(xy, rng)
+    # each face at its own magnitude between 1e-6 and 1e9 lux, varying by 2x over the face
+    # (float32 keeps 24 bits relative to a face's own range, not across faces)
+    mag = 10.0 ** rng.uniform(-6, 9, (1000, 1, 1))
+    ef = faces.e_front / 100 * mag
+    eb = faces.e_back / 100 * mag
+    faces = FaceData(faces.xy, ef.astype(np.float32), eb.astype(np.float32), faces.uv0,
+                     faces.material)
+    mats = [Material("m", kd=1.0, ktd=1.0)]
+    page, L, covered, owner, area = _compare(ctx, faces, mats, [], (128, 128))
+    assert np.isfinite(page.luminance).all() and (page.luminance >= 0).all()
+    both = page.covered & covered & (page.owner == owner)
+    # per-face relative error: relative to each texel's own value (faces don't mix)
+    rel = (np.abs(page.luminance - L) / np.maximum(L, 1e-300)).max(axis=2)[both & (L.max(2) > 0)]
+    assert np.percentile(rel, 99.9) <= TOL.rel_p999 and rel.max() <= TOL.rel_max
+
+
+def test_variants_and_multiple_materials(ctx):
+    """Faces of 4 material variants drawn in one page: one draw call per variant."""
+    rng = np.random.default_rng(5)
+    xy = reference.random_triangles(rng, 1200, 128, 128, kinds=("normal", "large"))
+    mat = np.sort(rng.integers(0, 4, 1200)).astype(np.int32)
+    faces = _faces(xy, rng, mat=mat)
+    tex = Texture("t", smooth_texture(rng, 8, 8))
+    mats = [Material("plain", kd=0.5), Material("trans", kd=0.3, ktd=0.6),
+            Material("emit", self_luminance=(100, 50, 10)),
+            Material("tex", texture=0, ktd=0.2, self_luminance=(1, 1, 1))]
+    baker = GLBaker(ctx, mats, [tex])
+    page = baker.bake_page(0, (128, 128), faces)
+    assert baker.draw_calls == 4
+    L, covered, owner, area = reference.bake_page(
+        faces.xy, faces.e_front, faces.e_back, faces.uv0, faces.material, mats, [tex], 128, 128)
+    _assert_close(page, L, covered, owner, area)
+
+
+def test_analytic_triangle():
+    """Hand-computed case: a right triangle with known corner illuminance and a constant
+    texture; each texel is the exact linear function at its centre (or at the nearest
+    point of the triangle for boundary texels)."""
+    pytest.importorskip("moderngl")
+    from gpubake.gl.context import get_context
+
+    ctx = get_context()
+    xy = np.array([[[2.0, 2.0], [18.0, 2.0], [2.0, 18.0]]], np.float32)
+    e = np.array([[[0, 0, 0], [160, 160, 160], [0, 320, 0]]], np.float32)
+    faces = FaceData(xy, e, np.zeros_like(e), np.zeros((1, 3, 2), np.float32),
+                     np.zeros(1, np.int32))
+    tex = Texture("grey", np.full((2, 2, 3), 0.5, np.float32))
+    mats = [Material("m", color=(1.0, 1.0, 1.0), kd=np.pi, texture=0)]
+    page = GLBaker(ctx, mats, [tex]).bake_page(0, (20, 20), faces)
+    # L = 0.5 * pi * E / pi = 0.5 * E; E(x, y) = 10 (x - 2) [R], 20 (y - 2) [G] inside
+    for j in range(20):
+        for i in range(20):
+            cx, cy = i + 0.5, j + 0.5
+            touches = (i + 1 > 2 and j + 1 > 2 and i < 18 and j < 18 and
+                       (i + j) < 20)  # the square's min corner is below the hypotenuse
+            assert page.covered[j, i] == touches, (i, j)
+            if not touches:
+                continue
+            # nearest point of the triangle to the centre
+            px, py = min(max(cx, 2), 18), min(max(cy, 2), 18)
+            if px + py > 20:  # project onto the hypotenuse x + y = 20
+                d = (px + py - 20) / 2
+                px, py = px - d, py - d
+                px, py = min(max(px, 2), 18), min(max(py, 2), 18)
+            b, c = (px - 2) / 16, (py - 2) / 16
+            want = 0.5 * np.array([160 * b, 160 * b + 320 * c, 160 * b])
+            np.testing.assert_allclose(page.luminance[j, i], want, rtol=1e-5, atol=1e-4)
