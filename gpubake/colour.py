@@ -1,0 +1,723 @@
+"""Scene luminance statistics and global tone-mapping operators (NumPy twins of
+``shaders/tonemap.glsl``).
+
+The bake produces physical luminance ``L`` (cd/m², linear RGB float32, one
+value per texel) in lightmap pages.  The point of the method is that the
+*non-linear* display mapping is applied to the final luminance, so this
+module only ever sees final ``L``:
+
+1. :func:`accumulate_stats` computes :class:`SceneStats` **once per scene**
+   over all pages (streamed one page at a time; see "Statistics" below).
+2. An operator turns world luminance ``Y`` into display-linear luminance
+   ``Yd`` in [0, 1]: :func:`exposure`, :func:`reinhard` (the default),
+   :func:`drago`, :func:`ward_histogram`.  :func:`tone_curve` returns the
+   same thing as a pure function ``f(Y) -> Yd`` with every scene constant
+   already folded in.
+3. :func:`tonemap_rgb` keeps the colour (``RGB * Yd / Y``, 0 where ``Y = 0``),
+   clips each channel to [0, 1] and applies the piecewise sRGB curve
+   (:func:`srgb_encode`, not a 2.2 power).  Quantisation and dither are done
+   elsewhere (``gpubake.post``).
+
+Luminance
+---------
+``Y = w · RGB`` with CIE Y weights of the RGB primaries: ``"rec709"``
+(0.2126, 0.7152, 0.0722, the default) or ``"radiance"`` (0.265, 0.670,
+0.065, Radiance's standard primaries).  Every texel value is in cd/m², so
+there is no 179 lm/W factor anywhere in gpubake.
+
+Statistics
+----------
+Over *covered* texels only (the ``covered`` mask; gutter and uncovered texels
+never enter, they are not floored with an epsilon), weighted by the world
+area of each texel (``weights``, m²; ``None`` = 1 per texel), in float64:
+
+* ``texels``/``area``: all covered texels, zero-luminance ones included;
+* ``log_mean`` (ln of the log-average ``Lwa``), ``y_min``, ``y_max``: over
+  covered texels with ``Y > 0``; zero-luminance texels are *counted*
+  (``zero_texels``, ``zero_area``) but excluded from every log statistic;
+* a 100-bin histogram of ``ln Y``.
+
+Two-pass design (memory does not grow with the number of pages): pass 1
+gathers counts, sums, ``y_min`` and ``y_max``; pass 2 bins ``ln Y`` between
+limits fixed by pass 1.  The limits are exactly those of Radiance ``pcond``
+(``comphist`` in pcond3.c) so that :func:`ward_histogram` consumes the
+histogram unchanged: ``hist_hi = ln(min(1.01 y_max, 1e7))`` and, when
+``y_min >= 1e-7``, ``hist_lo = hist_hi - (hist_hi - ln y_min) * 100/99``
+(the bottom bin is an empty duplicate, pcond's "duplicate bottom bin"),
+else ``hist_lo = ln 1e-7``.  As in pcond a sample enters the histogram only
+if ``exp(hist_lo) + 1e-6 <= Y < exp(hist_hi) - 1e-6``.
+``accumulate_stats`` therefore needs a re-iterable source of pages (a list,
+or a callable returning a fresh iterator, e.g. one that re-reads the pages
+from disk); :class:`StatsAccumulator` exposes the two passes directly.
+
+Operators (global, each ``Y_world -> Y_display in [0, 1]``)
+-----------------------------------------------------------
+``exposure``
+    ``Yd = clamp(sf * Y)``; ``sf`` manual (``ExposureParams.scale``,
+    1/(cd/m²)) or Ward 1994 contrast-based:
+    ``sf = (1/Ldmax) ((1.219 + (Ldmax/2)^0.4) / (1.219 + Lwa^0.4))^2.5``.
+``reinhard`` (default)
+    Reinhard et al. 2002, global: ``Lm = a/Lwa Y``,
+    ``Yd = Lm (1 + Lm/Lwhite²) / (1 + Lm)``, ``a = 0.18``,
+    ``Lwhite = a/Lwa * white`` with ``white = y_max`` by default (so the
+    scene maximum maps to exactly 1).  Invariant under a global scale of L.
+``drago``
+    Drago et al. 2003 adaptive logarithmic mapping, bias 0.85, Ldmax 100:
+    ``Yw = min(Y/Lwa, Lmax)``, ``Lmax = y_max/Lwa``,
+    ``Yd = clamp(Ldmax/100 / log10(Lmax+1) * ln(Yw+1) / ln(2 + 8 (Yw/Lmax)^(ln b / ln 0.5)))``.
+    (For ``Lmax > ~1e5`` the published curve overshoots 1 below ``Lmax`` and
+    falls back to 1 at ``Lmax``; the clamp, and the ``min`` above for inputs
+    beyond the scene maximum, keep it monotonic.)  Scale invariant.
+``ward-histogram``
+    Ward Larson, Rushmeier & Piatko 1997 histogram adjustment, done as Radiance
+    ``pcond`` 3.19 does it (``mkbrmap``/``mkcumf``/``cf``/``BLw``/``clampf``/
+    ``htcontrs`` in pcond3.c, ``check2do``/``mapimage`` in pcond.c): 100 bins,
+    Ldmax 100 cd/m², Lddyn 100 (note: pcond's own default is ``-d 32``),
+    ceiling iteration with tolerance 0.025 of the histogram total, the
+    linear ceiling (``pcond``) or human contrast sensitivity
+    (``human_contrast=True``, ``pcond -s``), and pcond's linear fallback when
+    the scene fits the display or no compression is needed.  The result is a
+    1-D lookup table :class:`WardLUT`: display brightness ``ln Ld`` at the 101
+    bin edges of ``ln Y``; between edges it is linearly interpolated (which is
+    exactly pcond's ``cf``), then ``Yd = (Ld - Ldmin)/(Ldmax - Ldmin)``.
+    The GPU fetches the same 101 values from a 101x1 R32F texture with
+    ``texelFetch`` and mixes them itself (no hardware filtering, whose 8-bit
+    weights would not match).  Differences from pcond, all because a
+    lightmap is not a picture seen from a view point: no foveal (1°)
+    downsampling and no random point samples -- every covered texel is a
+    sample, weighted by its area; no veil, acuity or scotopic colour loss
+    (those are pcond ``-h`` extras, not global operators); zero-luminance
+    texels do not pull the histogram floor down to 1e-7.
+
+GPU twins
+---------
+:func:`shader_setup` returns the ``#define`` and the uniform values (and the
+Ward LUT) for ``shaders/tonemap.glsl``, computed here in float64 from the
+same formulas, so that the shader and :func:`tonemap_rgb` agree to +-1 in
+8 bits.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# --------------------------------------------------------------------------- luminance
+
+Y_WEIGHTS: dict[str, tuple[float, float, float]] = {
+    "rec709": (0.2126, 0.7152, 0.0722),
+    "radiance": (0.265, 0.670, 0.065),
+}
+
+HIST_BINS = 100
+LMIN = 1e-7  # pcond: minimum visible world luminance
+LMAX = 1e7  # pcond.h 3.16 (2025): maximum visible world luminance (older: 1e5)
+FTINY = 1e-6  # Radiance's FTINY (used by pcond's histogram limits)
+CVRATIO = 0.025  # pcond: fraction of samples allowed above the ceiling
+
+
+def y_weights(primaries: str = "rec709") -> tuple[float, float, float]:
+    try:
+        return Y_WEIGHTS[primaries]
+    except KeyError:
+        raise ValueError(
+            f"unknown primaries {primaries!r}; expected one of {sorted(Y_WEIGHTS)}"
+        ) from None
+
+
+def luminance(rgb: np.ndarray, primaries: str = "rec709") -> np.ndarray:
+    """CIE Y of linear RGB ``(..., 3)``; float32 in, float32 out (float64 stays float64)."""
+    rgb = np.asarray(rgb)
+    if rgb.shape[-1] != 3:
+        raise ValueError(f"expected (..., 3) RGB, got shape {rgb.shape}")
+    dt = np.float64 if rgb.dtype == np.float64 else np.float32
+    w = np.asarray(y_weights(primaries), dtype=dt)
+    r, g, b = (rgb[..., i].astype(dt, copy=False) for i in range(3))
+    return r * w[0] + g * w[1] + b * w[2]
+
+
+def srgb_encode(x: np.ndarray) -> np.ndarray:
+    """Piecewise sRGB transfer function (IEC 61966-2-1) of display-linear [0, 1]."""
+    x = np.clip(np.asarray(x, dtype=np.float64), 0.0, 1.0)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
+
+
+def srgb_decode(v: np.ndarray) -> np.ndarray:
+    v = np.clip(np.asarray(v, dtype=np.float64), 0.0, 1.0)
+    return np.where(v <= 0.04045, v / 12.92, np.power((v + 0.055) / 1.055, 2.4))
+
+
+# --------------------------------------------------------------------------- statistics
+
+
+@dataclass(frozen=True)
+class SceneStats:
+    """Scene luminance statistics (see module docstring for the exact definitions).
+
+    ``hist[i]`` is the area of covered texels with ``ln Y`` in
+    ``[hist_lo + i*d, hist_lo + (i+1)*d)``, ``d = (hist_hi - hist_lo)/100``.
+    """
+
+    primaries: str
+    texels: int
+    area: float
+    zero_texels: int
+    zero_area: float
+    log_mean: float
+    y_min: float
+    y_max: float
+    hist: np.ndarray = field(repr=False, compare=False)  # read-only (100,) float64
+    hist_lo: float
+    hist_hi: float
+    hist_log_mean: float
+
+    @property
+    def positive_area(self) -> float:
+        return self.area - self.zero_area
+
+    @property
+    def log_average(self) -> float:
+        """Lwa = exp(area-weighted mean of ln Y over covered texels with Y > 0); 0 if none."""
+        return math.exp(self.log_mean) if self.texels > self.zero_texels else 0.0
+
+    @property
+    def hist_total(self) -> float:
+        return float(self.hist.sum())
+
+    @property
+    def bin_edges(self) -> np.ndarray:
+        """The 101 ln-luminance edges of the histogram bins."""
+        return np.linspace(self.hist_lo, self.hist_hi, HIST_BINS + 1)
+
+
+def _hist_limits(y_min: float, y_max: float) -> tuple[float, float, float, float]:
+    """pcond comphist(): (bwmin, bwmax, lwmin, lwmax)."""
+    lwmax = min(1.01 * y_max, LMAX)
+    bwmax = math.log(lwmax)
+    if y_min < LMIN:
+        lwmin, bwmin = LMIN, math.log(LMIN)
+    else:  # duplicate bottom bin
+        bwmin = bwmax - (bwmax - math.log(y_min)) * HIST_BINS / (HIST_BINS - 1)
+        lwmin = math.exp(bwmin)
+    return bwmin, bwmax, lwmin, lwmax
+
+
+class StatsAccumulator:
+    """The two passes of :func:`accumulate_stats`, for callers that stream pages themselves.
+
+    ``for p in pages: acc.add(...)``; then ``for p in pages: acc.add_histogram(...)``;
+    then ``acc.result()``.  Both passes must see the same pages.
+    """
+
+    def __init__(self, primaries: str = "rec709") -> None:
+        y_weights(primaries)
+        self.primaries = primaries
+        self.texels = 0
+        self.area = 0.0
+        self.zero_texels = 0
+        self.zero_area = 0.0
+        self._logsum = 0.0
+        self.y_min = math.inf
+        self.y_max = 0.0
+        self.hist = np.zeros(HIST_BINS, dtype=np.float64)
+        self._hist_logsum = 0.0
+        self._limits: tuple[float, float, float, float] | None = None
+        self._pass2_texels = 0
+
+    def _page(self, L, covered, weights):
+        L = np.asarray(L)
+        if L.ndim != 3 or L.shape[2] != 3:
+            raise ValueError(f"expected an (H, W, 3) luminance page, got shape {L.shape}")
+        cov = np.asarray(covered, dtype=bool)
+        if cov.shape != L.shape[:2]:
+            raise ValueError(f"covered mask {cov.shape} does not match page {L.shape[:2]}")
+        y = luminance(L[cov].astype(np.float64), self.primaries)
+        if weights is None:
+            w = np.ones_like(y)
+        else:
+            w = np.broadcast_to(np.asarray(weights, dtype=np.float64), cov.shape)[cov]
+            if not np.all(np.isfinite(w)) or np.any(w < 0):
+                raise ValueError("texel weights must be finite and >= 0")
+        if not np.all(np.isfinite(y)):
+            raise ValueError(f"{int((~np.isfinite(y)).sum())} covered texels have non-finite L")
+        return y, w
+
+    def add(self, L: np.ndarray, covered: np.ndarray, weights: np.ndarray | None = None) -> None:
+        """Pass 1: counts, area, log sum, min and max of one page."""
+        if self._limits is not None:
+            raise RuntimeError("pass 1 is over (add_histogram was called)")
+        y, w = self._page(L, covered, weights)
+        pos = y > 0.0
+        self.texels += int(y.size)
+        self.area += float(w.sum())
+        self.zero_texels += int(y.size - pos.sum())
+        self.zero_area += float(w[~pos].sum())
+        if pos.any():
+            yp = y[pos]
+            self._logsum += float(np.dot(w[pos], np.log(yp)))
+            self.y_min = min(self.y_min, float(yp.min()))
+            self.y_max = max(self.y_max, float(yp.max()))
+
+    def add_histogram(
+        self, L: np.ndarray, covered: np.ndarray, weights: np.ndarray | None = None
+    ) -> None:
+        """Pass 2: bin ln Y of one page between the limits fixed by pass 1."""
+        if self._limits is None:
+            self._limits = (
+                _hist_limits(self.y_min, self.y_max) if self.y_max > 0 else (0.0, 0.0, 0.0, 0.0)
+            )
+        y, w = self._page(L, covered, weights)
+        self._pass2_texels += int(y.size)
+        bwmin, bwmax, lwmin, lwmax = self._limits
+        if bwmax <= bwmin:
+            return
+        sel = (y >= lwmin + FTINY) & (y < lwmax - FTINY)
+        if not sel.any():
+            return
+        b = np.log(y[sel])
+        ws = w[sel]
+        idx = (HIST_BINS * (b - bwmin) / (bwmax - bwmin)).astype(np.int64)
+        # With a duplicated bottom bin every sample is >= y_min = exp(edge 1): bin 0 is
+        # empty by construction.  (pcond leaves the texel at exactly y_min to float
+        # rounding, which puts it in bin 0 or 1; this bounds the pcond comparison.)
+        np.clip(idx, 1 if self.y_min >= LMIN else 0, HIST_BINS - 1, out=idx)
+        self.hist += np.bincount(idx, weights=ws, minlength=HIST_BINS)
+        self._hist_logsum += float(np.dot(ws, b))
+
+    def result(self) -> SceneStats:
+        if self._limits is None and self.y_max > 0:
+            raise RuntimeError("pass 2 (add_histogram) was not run")
+        if self._limits is not None and self._pass2_texels != self.texels:
+            raise RuntimeError(
+                f"pass 2 saw {self._pass2_texels} covered texels, pass 1 saw {self.texels}"
+            )
+        pos_area = self.area - self.zero_area
+        has_pos = self.texels > self.zero_texels
+        if has_pos and pos_area > 0:
+            log_mean = self._logsum / pos_area
+        elif has_pos:  # positive texels but all with zero weight
+            log_mean = 0.0
+        else:
+            log_mean = -math.inf
+        bwmin, bwmax = (self._limits or (0.0, 0.0, 0.0, 0.0))[:2]
+        htot = float(self.hist.sum())
+        hist = self.hist.copy()
+        hist.flags.writeable = False
+        return SceneStats(
+            primaries=self.primaries,
+            texels=self.texels,
+            area=self.area,
+            zero_texels=self.zero_texels,
+            zero_area=self.zero_area,
+            log_mean=log_mean,
+            y_min=self.y_min if has_pos else 0.0,
+            y_max=self.y_max,
+            hist=hist,
+            hist_lo=bwmin,
+            hist_hi=bwmax,
+            hist_log_mean=self._hist_logsum / htot if htot > 0 else log_mean,
+        )
+
+
+PageSource = Iterable | Callable[[], Iterable]
+
+
+def accumulate_stats(pages: PageSource, primaries: str = "rec709") -> SceneStats:
+    """Scene statistics over all pages, streamed (two passes over ``pages``).
+
+    ``pages``: a re-iterable (list, tuple, ...) or a zero-argument callable returning
+    a fresh iterable, of ``(L, covered)`` or ``(L, covered, weights)``:
+    ``L`` (H, W, 3) float32 cd/m², ``covered`` (H, W) bool, ``weights`` (H, W)
+    world area per texel (or a scalar, or None for 1).  Only one page is held at a
+    time by this function.
+    """
+
+    def fresh() -> Iterable:
+        if callable(pages):
+            return pages()  # a fresh iterable on every call
+        src = pages
+        if iter(src) is src:
+            raise TypeError(
+                "accumulate_stats makes two passes: pass a list or a callable returning "
+                "a fresh iterator of pages, not a one-shot iterator"
+            )
+        return src
+
+    def unpack(item):
+        if len(item) == 2:
+            return item[0], item[1], None
+        if len(item) == 3:
+            return item
+        raise ValueError("each page must be (L, covered) or (L, covered, weights)")
+
+    acc = StatsAccumulator(primaries)
+    for item in fresh():
+        acc.add(*unpack(item))
+    for item in fresh():
+        acc.add_histogram(*unpack(item))
+    return acc.result()
+
+
+# --------------------------------------------------------------------------- operators
+
+
+@dataclass(frozen=True)
+class ExposureParams:
+    """``scale`` (1/(cd/m²)): manual ``Yd = scale*Y``; None: Ward 1994 automatic scale."""
+
+    scale: float | None = None
+    ldmax: float = 100.0
+
+
+@dataclass(frozen=True)
+class ReinhardParams:
+    """``key`` a; ``white`` world luminance (cd/m²) mapped to 1 (None: the scene maximum)."""
+
+    key: float = 0.18
+    white: float | None = None
+
+
+@dataclass(frozen=True)
+class DragoParams:
+    bias: float = 0.85
+    ldmax: float = 100.0
+
+
+@dataclass(frozen=True)
+class WardHistogramParams:
+    """pcond's ``-u`` (ldmax), ``-d`` (lddyn) and ``-s`` (human_contrast)."""
+
+    ldmax: float = 100.0
+    lddyn: float = 100.0
+    human_contrast: bool = False
+
+
+OPERATORS = ("exposure", "reinhard", "drago", "ward-histogram")
+DEFAULT_OPERATOR = "reinhard"
+_PARAMS = {
+    "exposure": ExposureParams,
+    "reinhard": ReinhardParams,
+    "drago": DragoParams,
+    "ward-histogram": WardHistogramParams,
+}
+
+
+def default_params(op: str):
+    try:
+        return _PARAMS[op]()
+    except KeyError:
+        raise ValueError(
+            f"unknown tone-mapping operator {op!r}; expected one of {OPERATORS}"
+        ) from None
+
+
+def ward_auto_scale(lwa: float, ldmax: float = 100.0) -> float:
+    """Ward 1994 contrast-based scale factor, world cd/m² -> display [0, 1]."""
+    return (1.0 / ldmax) * ((1.219 + (ldmax / 2.0) ** 0.4) / (1.219 + lwa**0.4)) ** 2.5
+
+
+def _y64(y) -> np.ndarray:
+    return np.asarray(y, dtype=np.float64)
+
+
+def _out(yd: np.ndarray, like) -> np.ndarray:
+    yd = np.clip(np.nan_to_num(yd, nan=0.0), 0.0, 1.0)
+    return yd.astype(np.float32) if np.asarray(like).dtype == np.float32 else yd
+
+
+def exposure_scale(stats: SceneStats, params: ExposureParams = ExposureParams()) -> float:
+    if params.scale is not None:
+        return float(params.scale)
+    lwa = stats.log_average
+    return ward_auto_scale(lwa, params.ldmax) if lwa > 0 else 0.0
+
+
+def exposure(Y, stats: SceneStats, params: ExposureParams = ExposureParams()) -> np.ndarray:
+    return _out(_y64(Y) * exposure_scale(stats, params), Y)
+
+
+def _reinhard_consts(stats: SceneStats, params: ReinhardParams) -> tuple[float, float]:
+    lwa = stats.log_average
+    if lwa <= 0:
+        return 0.0, 1.0
+    scale = params.key / lwa
+    white = stats.y_max if params.white is None else float(params.white)
+    lwhite = scale * white
+    return scale, (1.0 / (lwhite * lwhite) if lwhite > 0 else 0.0)
+
+
+def reinhard(Y, stats: SceneStats, params: ReinhardParams = ReinhardParams()) -> np.ndarray:
+    scale, inv_w2 = _reinhard_consts(stats, params)
+    lm = np.maximum(_y64(Y), 0.0) * scale
+    with np.errstate(over="ignore", invalid="ignore"):
+        yd = lm * (1.0 + lm * inv_w2) / (1.0 + lm)
+    yd = np.where(np.isinf(lm), 1.0, yd)
+    return _out(yd, Y)
+
+
+def _drago_consts(stats: SceneStats, params: DragoParams) -> tuple[float, float, float, float]:
+    """(1/Lwa, Lmax/Lwa, bias exponent, normalisation); zeros when the scene is black."""
+    lwa = stats.log_average
+    if lwa <= 0 or stats.y_max <= 0:
+        return 0.0, 1.0, 1.0, 0.0
+    lmax = stats.y_max / lwa
+    p = math.log(params.bias) / math.log(0.5)
+    norm = params.ldmax * 0.01 / math.log10(lmax + 1.0)
+    return 1.0 / lwa, lmax, p, norm
+
+
+def drago(Y, stats: SceneStats, params: DragoParams = DragoParams()) -> np.ndarray:
+    inv_lwa, lmax, p, norm = _drago_consts(stats, params)
+    yw = np.minimum(np.maximum(_y64(Y), 0.0) * inv_lwa, lmax)
+    yd = norm * np.log1p(yw) / np.log(2.0 + 8.0 * np.power(yw / lmax, p))
+    return _out(yd, Y)
+
+
+# ---- Ward Larson 1997 histogram adjustment, as Radiance pcond 3.19
+
+
+def htcontrs(La) -> np.ndarray:
+    """Human threshold contrast sensitivity dL(La) (Ferwerda et al. 1996; pcond3.c)."""
+    La = np.asarray(La, dtype=np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        l10 = np.log10(La)
+        rod = np.power(np.maximum(0.405 * l10 + 1.6, 0.0), 2.18) - 2.86
+        cone = np.power(np.maximum(0.249 * l10 + 0.65, 0.0), 2.7) - 0.72
+        l10dL = np.where(
+            l10 < -1.44,
+            rod,
+            np.where(l10 < -0.0184, l10 - 0.395, np.where(l10 < 1.9, cone, l10 - 1.255)),
+        )
+        out = np.exp(math.log(10.0) * l10dL)
+    return np.where(La < 1.148e-4, 1.38e-3, out)
+
+
+@dataclass(frozen=True)
+class WardLUT:
+    """A Ward/pcond brightness map.
+
+    Histogram mode (``linear_scale == 0``): ``Yd = 0`` for ``Y <= 1e-7``, else
+    ``b = clamp(ln Y, bmin, bmax)``, ``t = 100 (b - bmin)/(bmax - bmin)``,
+    ``i = min(floor t, 99)``, ``Bd = mix(table[i], table[i+1], t - i)``,
+    ``Yd = clamp((exp(Bd) - ldmin)/(ldmax - ldmin))``.
+    Linear mode (``linear``, pcond's fallback): ``Yd = clamp(linear_scale * Y)``.
+    """
+
+    table: np.ndarray = field(repr=False)  # (101,) display brightness ln(Ld) at bin edges
+    bmin: float
+    bmax: float
+    ldmin: float
+    ldmax: float
+    linear: bool = False
+    linear_scale: float = 0.0
+    iterations: int = 0
+
+    def __call__(self, Y) -> np.ndarray:
+        y = np.maximum(_y64(Y), 0.0)
+        if self.linear:
+            return _out(y * self.linear_scale, Y)
+        with np.errstate(divide="ignore"):
+            b = np.clip(np.log(np.maximum(y, LMIN)), self.bmin, self.bmax)
+        t = HIST_BINS * (b - self.bmin) / (self.bmax - self.bmin)
+        i = np.minimum(t.astype(np.int64), HIST_BINS - 1)
+        x = t - i
+        bd = self.table[i] * (1.0 - x) + self.table[i + 1] * x
+        yd = (np.exp(bd) - self.ldmin) / (self.ldmax - self.ldmin)
+        return _out(np.where(y <= LMIN, 0.0, yd), Y)
+
+    def world_to_display_luminance(self, Lw) -> np.ndarray:
+        """pcond's ``Lb(BLw(Lw))`` (what ``pcond -x`` prints), display cd/m²."""
+        return self.ldmin + np.asarray(self(np.asarray(Lw, dtype=np.float64))) * (
+            self.ldmax - self.ldmin
+        )
+
+
+def ward_lut(
+    stats: SceneStats, params: WardHistogramParams = WardHistogramParams(), max_iter: int = 10000
+) -> WardLUT:
+    """Build the histogram-adjustment brightness map (pcond3.c ``mkbrmap``)."""
+    ldmax, lddyn = float(params.ldmax), float(params.lddyn)
+    ldmin = ldmax / lddyn
+    Bldmin, Bldmax = math.log(ldmin), math.log(ldmax)
+    bwmin, bwmax = stats.hist_lo, stats.hist_hi
+    hsens = params.human_contrast
+
+    def linear_lut(iterations: int = 0) -> WardLUT:
+        if stats.hist_total <= 0:
+            scale = 0.0
+        else:
+            bwavg = stats.hist_log_mean
+            mid = math.exp(0.5 * (Bldmax + Bldmin))
+            if hsens:
+                ratio = float(htcontrs(mid) / htcontrs(math.exp(bwavg)))
+            else:
+                ratio = mid / math.exp(bwavg)
+            scale = ratio / ldmax
+        return WardLUT(
+            table=np.linspace(Bldmin, Bldmax, HIST_BINS + 1),
+            bmin=bwmin,
+            bmax=bwmax,
+            ldmin=ldmin,
+            ldmax=ldmax,
+            linear=True,
+            linear_scale=scale,
+            iterations=iterations,
+        )
+
+    histot = stats.hist_total
+    if histot <= 0 or bwmax <= bwmin or bwmax - bwmin <= Bldmax - Bldmin:  # check2do()
+        return linear_lut()
+    bwhist = stats.hist.astype(np.float64).copy()
+    if math.exp(bwmin) > LMIN + FTINY:  # pcond: add false samples at bottom
+        bwhist[1] *= 0.5
+        bwhist[0] += bwhist[1]
+    s = (bwmax - bwmin) / HIST_BINS
+    centres = bwmin + (np.arange(HIST_BINS) + 0.5) * s
+    lw_c = np.exp(centres)
+
+    def mkcumf(modhist):
+        mhistot = float(modhist.sum())
+        cumf = np.empty(HIST_BINS + 1)
+        cumf[0] = 0.0
+        cumf[1:HIST_BINS] = np.cumsum(modhist)[:-1] / mhistot
+        cumf[HIST_BINS] = 1.0
+        return cumf, mhistot
+
+    def blw(b, cumf):  # BLw() at interior points (the bin centres)
+        t = HIST_BINS * (b - bwmin) / (bwmax - bwmin)
+        i = t.astype(np.int64)
+        x = t - i
+        return Bldmin + (cumf[i] * (1.0 - x) + cumf[i + 1] * x) * (Bldmax - Bldmin)
+
+    modhist = bwhist.copy()
+    it = 0
+    while True:
+        it += 1
+        cumf, mhistot = mkcumf(modhist)
+        if mhistot <= histot * CVRATIO or it > max_iter:
+            return linear_lut(it)  # no compression needed: pcond goes linear
+        Tdb = mhistot * s
+        bl = blw(centres, cumf)
+        if hsens:
+            ratio = htcontrs(np.exp(bl)) / htcontrs(lw_c)
+        else:
+            ratio = np.exp(bl) / lw_c
+        clampf = ratio / (np.exp(bl) * (Bldmax - Bldmin) / lw_c)
+        ceiling = Tdb * clampf
+        over = modhist > ceiling
+        trimmings = float((modhist - ceiling)[over].sum())
+        modhist = np.where(over, ceiling, modhist)
+        if not trimmings > mhistot * CVRATIO:
+            break
+    # pcond maps with the cumf made at the start of the last iteration
+    table = Bldmin + cumf * (Bldmax - Bldmin)
+    return WardLUT(table=table, bmin=bwmin, bmax=bwmax, ldmin=ldmin, ldmax=ldmax, iterations=it)
+
+
+def ward_histogram(
+    Y, stats: SceneStats, params: WardHistogramParams = WardHistogramParams()
+) -> np.ndarray:
+    return ward_lut(stats, params)(Y)
+
+
+# --------------------------------------------------------------------------- dispatch
+
+
+def _check_params(op: str, params):
+    if params is None:
+        return default_params(op)
+    expected = _PARAMS.get(op)
+    if expected is None:
+        default_params(op)  # raises
+    if not isinstance(params, expected):
+        raise TypeError(f"operator {op!r} takes {expected.__name__}, got {type(params).__name__}")
+    return params
+
+
+def tone_curve(op: str, stats: SceneStats, params=None) -> Callable[[np.ndarray], np.ndarray]:
+    """The operator as a pure function ``f(Y_world) -> Y_display in [0, 1]``."""
+    params = _check_params(op, params)
+    if op == "exposure":
+        sf = exposure_scale(stats, params)
+        return lambda Y: _out(_y64(Y) * sf, Y)
+    if op == "reinhard":
+        return lambda Y: reinhard(Y, stats, params)
+    if op == "drago":
+        return lambda Y: drago(Y, stats, params)
+    return ward_lut(stats, params)
+
+
+def tonemap_rgb(
+    L: np.ndarray,
+    covered: np.ndarray | None,
+    op: str = DEFAULT_OPERATOR,
+    stats: SceneStats | None = None,
+    params=None,
+) -> np.ndarray:
+    """Tone-map a page: (H, W, 3) float32 cd/m² -> (H, W, 3) float32 sRGB-encoded [0, 1].
+
+    ``RGB * Yd/Y`` (0 where ``Y <= 0``), each channel clipped to [0, 1], then the
+    piecewise sRGB curve.  Uncovered texels are 0.  ``stats`` are the *scene*
+    statistics (:func:`accumulate_stats`); Y uses ``stats.primaries``.
+    """
+    if stats is None:
+        raise ValueError("tonemap_rgb needs the scene statistics (accumulate_stats)")
+    L = np.asarray(L)
+    if L.ndim != 3 or L.shape[2] != 3:
+        raise ValueError(f"expected (H, W, 3), got {L.shape}")
+    f = tone_curve(op, stats, params)
+    rgb = np.maximum(L.astype(np.float64), 0.0)
+    y = luminance(rgb, stats.primaries)
+    yd = np.asarray(f(y), dtype=np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(y > 0.0, yd / y, 0.0)
+    disp = np.clip(rgb * ratio[..., None], 0.0, 1.0)
+    out = srgb_encode(disp)
+    if covered is not None:
+        out[~np.asarray(covered, dtype=bool)] = 0.0
+    return out.astype(np.float32)
+
+
+# --------------------------------------------------------------------------- GPU setup
+
+
+@dataclass(frozen=True)
+class ShaderSetup:
+    """What ``shaders/tonemap.glsl`` needs: one define, uniform values, optional LUT.
+
+    ``lut`` (101,) float32 goes into a 101x1 R32F 2-D texture (NEAREST, no mipmaps)
+    bound to ``uniform sampler2D tm_ward_lut``.
+    """
+
+    define: str
+    uniforms: dict[str, float | tuple[float, ...]]
+    lut: np.ndarray | None = None
+
+
+def shader_setup(op: str, stats: SceneStats, params=None) -> ShaderSetup:
+    params = _check_params(op, params)
+    u: dict[str, float | tuple[float, ...]] = {"tm_y_weights": y_weights(stats.primaries)}
+    if op == "exposure":
+        u["tm_exposure_scale"] = exposure_scale(stats, params)
+        return ShaderSetup("TONEMAP_EXPOSURE", u)
+    if op == "reinhard":
+        scale, inv_w2 = _reinhard_consts(stats, params)
+        u.update(tm_reinhard_scale=scale, tm_reinhard_inv_white2=inv_w2)
+        return ShaderSetup("TONEMAP_REINHARD", u)
+    if op == "drago":
+        inv_lwa, lmax, p, norm = _drago_consts(stats, params)
+        u.update(tm_drago_inv_lwa=inv_lwa, tm_drago_lmax=lmax, tm_drago_p=p, tm_drago_norm=norm)
+        return ShaderSetup("TONEMAP_DRAGO", u)
+    lut = ward_lut(stats, params)
+    u.update(
+        tm_ward_bmin=lut.bmin,
+        tm_ward_bmax=lut.bmax,
+        tm_ward_ldmin=lut.ldmin,
+        tm_ward_ldmax=lut.ldmax,
+        tm_ward_linear=1 if lut.linear else 0,
+        tm_ward_linear_scale=lut.linear_scale,
+    )
+    return ShaderSetup("TONEMAP_WARD_HISTOGRAM", u, lut.table.astype(np.float32))
