@@ -1,0 +1,862 @@
+"""Exporters (VRML97, X3D classic/XML, glTF binary) and the NumPy renderer.
+
+The scene is synthetic (no bake pipeline): a 4 x 2.5 x 3 m box room seen from
+inside, a 0.8 m box standing in it (second page) and a single-sided panel
+seen from behind, every face textured with a patterned chart of a page image.
+:func:`room_scene` is shared with ``test_viewers.py``.
+"""
+
+from __future__ import annotations
+
+import gzip
+import json
+import math
+import os
+import re
+import struct
+
+import numpy as np
+import pytest
+
+from gpubake.exchange import common as C
+from gpubake.exchange.gltf_out import write_glb
+from gpubake.exchange.vrml import write_vrml
+from gpubake.exchange.x3d import write_x3d
+from gpubake.render import load_pages, render
+from gpubake.stages import Camera, ExportMesh
+
+# ---------------------------------------------------------------- the scene
+
+DENSITY = 10.0  # texels per metre
+PAD = 2  # gutter texels around each chart (pattern continued)
+
+
+def _quad_grid(o, a, b, n):
+    """Triangles of the parallelogram o + s*a + t*b, s,t in [0,1], n x n cells,
+    counter-clockwise seen from the side a x b points to; also (s, t) per corner."""
+    o, a, b = (np.asarray(x, np.float64) for x in (o, a, b))
+    tris, st = [], []
+    for i in range(n):
+        for j in range(n):
+            s0, s1, t0, t1 = i / n, (i + 1) / n, j / n, (j + 1) / n
+            c = [(s0, t0), (s1, t0), (s1, t1), (s0, t1)]
+            for tri in ((0, 1, 2), (0, 2, 3)):
+                st.append([c[k] for k in tri])
+                tris.append([o + c[k][0] * a + c[k][1] * b for k in tri])
+    return np.array(tris), np.array(st)
+
+
+def _pattern(kind, lx, ly):
+    """Chart pattern: smooth gradients + coarse checker, distinct per chart."""
+    chk = ((np.floor(lx / 6) + np.floor(ly / 6)) % 2)[..., None]
+    base = np.stack(
+        [
+            0.15 + 0.7 * (lx % 37) / 37,
+            0.15 + 0.7 * (ly % 29) / 29,
+            np.full_like(lx, 0.2 + 0.6 * ((kind * 0.37) % 1.0)),
+        ],
+        axis=-1,
+    )
+    return np.clip(base * (0.75 + 0.25 * chk), 0, 1)
+
+
+def room_scene(folder, *, subdiv=3, chunk_faces=20000):
+    """Write the page PNGs into ``folder``; return the ExportMesh."""
+    import OpenImageIO as oiio
+
+    L, H, D = 4.0, 2.5, 3.0
+    # (origin, a, b): a x b points into the room (walls/floor/ceiling) or out of
+    # the box; each is one object / one chart
+    room = [
+        ("floor", (0, 0, 0), (0, 0, D), (L, 0, 0)),
+        ("ceiling", (0, H, 0), (L, 0, 0), (0, 0, D)),
+        ("wall_back", (0, 0, 0), (L, 0, 0), (0, H, 0)),
+        ("wall_front", (L, 0, D), (-L, 0, 0), (0, H, 0)),
+        ("wall_left", (0, 0, D), (0, 0, -D), (0, H, 0)),
+        ("wall_right", (L, 0, 0), (0, 0, D), (0, H, 0)),
+    ]
+    bx, bz, s, bh = 2.4, 1.0, 0.8, 0.8
+    box = [
+        ("box_top", (bx, bh, bz), (0, 0, s), (s, 0, 0)),
+        ("box_front", (bx, 0, bz + s), (s, 0, 0), (0, bh, 0)),
+        ("box_left", (bx, 0, bz), (0, 0, s), (0, bh, 0)),
+        ("box_back", (bx + s, 0, bz), (-s, 0, 0), (0, bh, 0)),
+        ("box_right", (bx + s, 0, bz + s), (0, 0, -s), (0, bh, 0)),
+    ]
+    # single-sided panel, its shown side facing the back wall: the camera sees
+    # its back (only visible with solid FALSE / doubleSided)
+    panel = [("panel", (2.0, 0.3, 1.6), (-0.8, 0, 0), (0, 1.2, 0))]
+    pages = [(128, 128), (64, 32)]
+    groups = [(0, room), (1, box + panel)]
+    images = [np.zeros((h, w, 3)) for w, h in pages]
+    pos, uv, page, obj, names = [], [], [], [], []
+    for p, faces in groups:
+        pw, ph = pages[p]
+        cx = cy = PAD
+        row_h = 0
+        for name, o, a, b in faces:
+            la, lb = np.linalg.norm(a), np.linalg.norm(b)
+            cw, ch = math.ceil(la * DENSITY), math.ceil(lb * DENSITY)
+            if cx + cw + PAD > pw:
+                cx, cy = PAD, cy + row_h + 2 * PAD
+                row_h = 0
+            assert cy + ch + PAD <= ph, "test atlas too small"
+            tris, st = _quad_grid(o, a, b, subdiv)
+            x = cx + st[..., 0] * la * DENSITY
+            y = cy + (1 - st[..., 1]) * lb * DENSITY  # b up in the world = up in the image
+            pos.append(tris)
+            uv.append(np.stack([x / pw, y / ph], axis=-1))
+            page.append(np.full(len(tris), p))
+            obj.append(np.full(len(tris), len(names)))
+            # the chart and its gutter: pattern in chart-local texel coordinates
+            y0, y1, x0, x1 = cy - PAD, cy + ch + PAD, cx - PAD, cx + cw + PAD
+            ly, lx = np.mgrid[y0:y1, x0:x1] + 0.5
+            images[p][y0:y1, x0:x1] = _pattern(len(names), lx - cx, ly - cy)
+            names.append(name)
+            cx += cw + 2 * PAD
+            row_h = max(row_h, ch)
+    files = []
+    for p, img in enumerate(images):
+        fname = f"atlas_{p:03d}.png"
+        out = oiio.ImageOutput.create(fname)
+        px = np.clip(np.rint(img * 255), 0, 255).astype(np.uint8)
+        out.open(os.path.join(folder, fname), oiio.ImageSpec(px.shape[1], px.shape[0], 3, "uint8"))
+        out.write_image(px)
+        out.close()
+        files.append(fname)
+    cam = Camera(
+        position=(0.7, 1.3, 2.6),
+        target=(3.1, 0.7, 0.5),
+        up=(0.0, 1.0, 0.0),
+        yfov_rad=math.radians(60.0),
+        aspect=4.0 / 3.0,
+        name="overview",
+    )
+    return ExportMesh(
+        positions=np.concatenate(pos),
+        page_uv=np.concatenate(uv),
+        page=np.concatenate(page).astype(np.int32),
+        object_id=np.concatenate(obj).astype(np.int32),
+        object_names=tuple(names),
+        page_files=tuple(files),
+        page_sizes=np.array(pages, np.int32),
+        camera=cam,
+    )
+
+
+def random_scene(folder, n=300, seed=1):
+    """Disjoint random triangles, negative and large coordinates, three pages
+    (one of them unused), several objects; page images written into ``folder``."""
+    import OpenImageIO as oiio
+
+    rng = np.random.default_rng(seed)
+    pos = rng.normal(size=(n, 3, 3)) * np.array([50.0, 3.0, 0.2]) + np.array([-120.0, 7.5, 0.0])
+    # some corners shared (same position and uv) to exercise welding
+    pos[1::3, 0] = pos[0::3, 0][: pos[1::3].shape[0]]
+    uv = rng.uniform(size=(n, 3, 2))
+    uv[1::3, 0] = uv[0::3, 0][: uv[1::3].shape[0]]
+    page = rng.integers(0, 2, n).astype(np.int32)
+    page[1::3] = page[0::3][: page[1::3].shape[0]]
+    sizes = [(256, 64), (32, 512), (16, 16)]
+    files = []
+    for p, (w, h) in enumerate(sizes):
+        fname = f"rand page {p}.png"  # a space: must be %-escaped in URLs
+        px = rng.integers(0, 256, (h, w, 3)).astype(np.uint8)
+        out = oiio.ImageOutput.create(fname)
+        out.open(os.path.join(folder, fname), oiio.ImageSpec(w, h, 3, "uint8"))
+        out.write_image(px)
+        out.close()
+        files.append(fname)
+    cam = Camera((1.0, 2.0, 3.0), (1.0, -5.0, 3.0), (0.0, 0.0, -1.0), 0.9, 0.6, "down")
+    return ExportMesh(
+        positions=pos,
+        page_uv=uv,
+        page=page,
+        object_id=rng.integers(0, 4, n).astype(np.int32),
+        object_names=("a", "b", "c", "d"),
+        page_files=tuple(files),
+        page_sizes=np.array(sizes, np.int32),
+        camera=cam,
+    )
+
+
+# ---------------------------------------------------------------- a VRML/X3D classic parser
+
+_TOKEN = re.compile(r'"(?:[^"\\]|\\.)*"|[{}\[\]]|[^\s,{}\[\]"#]+')
+
+
+def tokenize(text):
+    """Tokens of VRML97 / X3D classic text: strings, braces, brackets, words.
+    Comments (# to end of line, outside strings) and commas are dropped."""
+    out = []
+    for line in text.splitlines():
+        pos = 0
+        while pos < len(line):
+            ch = line[pos]
+            if ch.isspace() or ch == ",":
+                pos += 1
+                continue
+            if ch == "#":
+                break
+            m = _TOKEN.match(line, pos)
+            assert m, f"cannot tokenize {line[pos : pos + 20]!r}"
+            out.append(m.group(0))
+            pos = m.end()
+    return out
+
+
+def _atom(tok):
+    if tok.startswith('"'):
+        return re.sub(r"\\(.)", r"\1", tok[1:-1])
+    if tok in ("TRUE", "FALSE"):
+        return tok == "TRUE"
+    try:
+        return int(tok)
+    except ValueError:
+        return float(tok)
+
+
+def _is_value(tok):
+    if tok.startswith('"') or tok in ("TRUE", "FALSE"):
+        return True
+    try:
+        float(tok)
+        return True
+    except ValueError:
+        return False
+
+
+class ClassicParser:
+    """Just enough of the VRML97 / X3D classic grammar for the writers' output."""
+
+    def __init__(self, text):
+        self.t = tokenize(text)
+        self.i = 0
+        self.defs = {}
+
+    def peek(self, k=0):
+        return self.t[self.i + k] if self.i + k < len(self.t) else None
+
+    def take(self, expect=None):
+        tok = self.t[self.i]
+        assert expect is None or tok == expect, f"expected {expect!r}, got {tok!r} at {self.i}"
+        self.i += 1
+        return tok
+
+    def scene(self):
+        nodes = []
+        while self.peek() is not None:
+            tok = self.peek()
+            if tok in ("PROFILE", "COMPONENT"):
+                self.take(), self.take()
+            elif tok == "META":
+                self.take(), self.take(), self.take()
+            else:
+                nodes.append(self.node())
+        return nodes
+
+    def node(self):
+        tok = self.take()
+        if tok == "USE":
+            name = self.take()
+            assert name in self.defs, f"USE {name} before its DEF"
+            return self.defs[name]
+        name = None
+        if tok == "DEF":
+            name = self.take()
+            assert name not in self.defs, f"DEF {name} twice"
+            tok = self.take()
+        node = {"type": tok, "fields": {}}
+        self.take("{")
+        while self.peek() != "}":
+            field = self.take()
+            assert field not in node["fields"], f"{tok}.{field} twice"
+            node["fields"][field] = self.value()
+        self.take("}")
+        if name:
+            self.defs[name] = node
+            node["def"] = name
+        return node
+
+    def value(self):
+        tok = self.peek()
+        if tok == "[":
+            self.take()
+            items = []
+            while self.peek() != "]":
+                items.append(_atom(self.take()) if _is_value(self.peek()) else self.node())
+            self.take("]")
+            return items
+        if _is_value(tok):
+            vals = []
+            while self.peek() is not None and _is_value(self.peek()):
+                vals.append(_atom(self.take()))
+            return vals[0] if len(vals) == 1 else vals
+        return self.node()
+
+
+def _walk(nodes):
+    for n in nodes:
+        if isinstance(n, dict):
+            yield n
+            for v in n["fields"].values():
+                if isinstance(v, dict):
+                    yield from _walk([v])
+                elif isinstance(v, list):
+                    yield from _walk([x for x in v if isinstance(x, dict)])
+
+
+def check_ifs_indices(coord_index, tex_index, n_points, n_tex):
+    """The index checks a viewer may skip: -1 terminated triangles referencing
+    existing points; texCoordIndex empty (coordIndex used, so as many texture
+    coordinates as points) or of the same length with -1 at the same places."""
+    ci = np.asarray(coord_index, np.int64)
+    assert ci.size % 4 == 0, "coordIndex is not a list of -1 terminated triangles"
+    faces = ci.reshape(-1, 4)
+    assert (faces[:, 3] == -1).all(), "a face without its -1 terminator"
+    assert faces[:, :3].min() >= 0 and faces[:, :3].max() < n_points, "coordIndex out of range"
+    if tex_index is None or len(tex_index) == 0:
+        assert n_tex == n_points, "texCoordIndex empty but texCoord and coord differ in length"
+        return faces[:, :3], faces[:, :3]
+    ti = np.asarray(tex_index, np.int64)
+    assert ti.size == ci.size, f"texCoordIndex length {ti.size} != coordIndex length {ci.size}"
+    tf = ti.reshape(-1, 4)
+    assert (tf[:, 3] == -1).all()
+    assert tf[:, :3].min() >= 0 and tf[:, :3].max() < n_tex, "texCoordIndex out of range"
+    return faces[:, :3], tf[:, :3]
+
+
+def shapes_from_classic(text):
+    """[(url, positions (f,3,3), uv (f,3,2) with v = 1 - t, node fields)] per Shape."""
+    parser = ClassicParser(text)
+    nodes = parser.scene()
+    out = []
+    for n in _walk(nodes):
+        if n["type"] != "Shape":
+            continue
+        app = n["fields"]["appearance"]
+        assert app["type"] == "Appearance"
+        assert "material" not in app["fields"], "a Material would light the shape"
+        tex = app["fields"]["texture"]
+        assert tex["type"] == "ImageTexture"
+        assert tex["fields"]["repeatS"] is False and tex["fields"]["repeatT"] is False
+        url = tex["fields"]["url"]
+        url = url[0] if isinstance(url, list) else url
+        geo = n["fields"]["geometry"]
+        assert geo["type"] == "IndexedFaceSet"
+        g = geo["fields"]
+        assert "color" not in g, "no Color node"
+        pts = np.asarray(g["coord"]["fields"]["point"], np.float64).reshape(-1, 3)
+        st = np.asarray(g["texCoord"]["fields"]["point"], np.float64).reshape(-1, 2)
+        ci, ti = check_ifs_indices(g["coordIndex"], g.get("texCoordIndex"), len(pts), len(st))
+        uv = np.stack([st[:, 0], 1.0 - st[:, 1]], axis=1)
+        out.append((url, pts[ci], uv[ti], g))
+    return nodes, parser.defs, out
+
+
+def shapes_from_xml(text):
+    import xml.etree.ElementTree as ET
+
+    root = ET.fromstring(text)
+    assert root.tag == "X3D" and root.get("profile") == "Interchange"
+    defs = {}
+    out = []
+    for shape in root.iter("Shape"):
+        app = shape.find("Appearance")
+        if app.get("USE"):
+            app = defs[app.get("USE")]
+        else:
+            defs[app.get("DEF")] = app
+        assert app.find("Material") is None
+        tex = app.find("ImageTexture")
+        assert tex.get("repeatS") == "false" and tex.get("repeatT") == "false"
+        url = re.fullmatch(r'"(.*)"', tex.get("url").strip()).group(1)
+        ifs = shape.find("IndexedFaceSet")
+        assert ifs.find("Color") is None
+        pts = np.array(ifs.find("Coordinate").get("point").replace(",", " ").split(), float)
+        st = np.array(ifs.find("TextureCoordinate").get("point").replace(",", " ").split(), float)
+        pts, st = pts.reshape(-1, 3), st.reshape(-1, 2)
+        ci = [int(x) for x in ifs.get("coordIndex").split()]
+        tci = ifs.get("texCoordIndex")
+        tci = [int(x) for x in tci.split()] if tci else None
+        ci, ti = check_ifs_indices(ci, tci, len(pts), len(st))
+        uv = np.stack([st[:, 0], 1.0 - st[:, 1]], axis=1)
+        out.append((url, pts[ci], uv[ti], ifs.attrib))
+    return root, out
+
+
+def read_glb(path):
+    """(json, bin chunk) of a .glb, with the container's invariants checked."""
+    data = open(path, "rb").read()
+    magic, version, length = struct.unpack_from("<4sII", data, 0)
+    assert (magic, version, length) == (b"glTF", 2, len(data))
+    jlen, jtype = struct.unpack_from("<I4s", data, 12)
+    assert jtype == b"JSON" and jlen % 4 == 0
+    doc = json.loads(data[20 : 20 + jlen])
+    off = 20 + jlen
+    binary = b""
+    if off < len(data):
+        blen, btype = struct.unpack_from("<I4s", data, off)
+        assert btype == b"BIN\0" and blen % 4 == 0 and off + 8 + blen == len(data)
+        binary = data[off + 8 : off + 8 + blen]
+    return doc, binary
+
+
+_NP = {5126: np.float32, 5125: np.uint32, 5123: np.uint16}
+_NC = {"SCALAR": 1, "VEC2": 2, "VEC3": 3}
+
+
+def glb_accessor(doc, binary, i):
+    a = doc["accessors"][i]
+    v = doc["bufferViews"][a["bufferView"]]
+    dt = np.dtype(_NP[a["componentType"]])
+    assert v["byteOffset"] % 4 == 0 and "byteStride" not in v
+    n = a["count"] * _NC[a["type"]]
+    assert n * dt.itemsize == v["byteLength"]
+    arr = np.frombuffer(binary, dt, n, v["byteOffset"] + a.get("byteOffset", 0))
+    return arr.reshape(a["count"], -1) if _NC[a["type"]] > 1 else arr
+
+
+def shapes_from_glb(path):
+    doc, binary = read_glb(path)
+    out = []
+    for node in doc.get("nodes", []):
+        if "mesh" not in node:
+            continue
+        assert "matrix" not in node and "translation" not in node and "rotation" not in node
+        for prim in doc["meshes"][node["mesh"]]["primitives"]:
+            assert prim.get("mode", 4) == 4
+            pos = glb_accessor(doc, binary, prim["attributes"]["POSITION"]).astype(np.float64)
+            uv = glb_accessor(doc, binary, prim["attributes"]["TEXCOORD_0"]).astype(np.float64)
+            idx = glb_accessor(doc, binary, prim["indices"]).astype(np.int64).reshape(-1, 3)
+            assert idx.min() >= 0 and idx.max() < len(pos)
+            out.append((prim["material"], pos[idx], uv[idx], prim))
+    return doc, out
+
+
+def expected_order(mesh):
+    return np.lexsort((np.arange(len(mesh.page)), mesh.object_id, mesh.page))
+
+
+def assert_same_faces(mesh, shapes, page_of, pos_tol, uv_tol_texels=0.01):
+    """The shapes hold exactly the mesh's faces, in page/object order, corner order kept."""
+    order = expected_order(mesh)
+    pos = np.concatenate([s[1] for s in shapes])
+    uv = np.concatenate([s[2] for s in shapes])
+    pages = np.concatenate([np.full(len(s[1]), page_of(s[0])) for s in shapes])
+    assert len(pos) == len(mesh.positions), "face count"
+    np.testing.assert_array_equal(pages, mesh.page[order])
+    np.testing.assert_allclose(pos, mesh.positions[order], rtol=0, atol=pos_tol)
+    texel = np.abs(uv - mesh.page_uv[order]) * mesh.page_sizes[pages][:, None, :]
+    assert texel.max() < uv_tol_texels, f"texcoords off by {texel.max():.4f} texel"
+
+
+def _pos_tol(mesh):
+    return C.scene_extent(mesh.positions) * C.POSITION_REL_PRECISION + 1e-12
+
+
+@pytest.fixture(scope="module")
+def room(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("room")
+    return str(folder), room_scene(str(folder))
+
+
+@pytest.fixture(scope="module")
+def rand(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("rand")
+    return str(folder), random_scene(str(folder))
+
+
+# ---------------------------------------------------------------- number formatting, welding
+
+
+def _ref_fixed(q, d):
+    # exact reference from integer string arithmetic
+    a = str(abs(int(q))).rjust(d + 1, "0")
+    ip, fp = (a[:-d], a[-d:]) if d else (a, "")
+    fp = fp.rstrip("0")
+    s = ip + ("." + fp if fp else "")
+    return ("-" + s) if q < 0 else s
+
+
+def test_encode_rows_exact_and_compact():
+    rng = np.random.default_rng(0)
+    for d in (0, 1, 3, 6, 9):
+        q = np.concatenate([rng.integers(-(10**12), 10**12, 300), [0, 1, -1, 10**d, -(10**d)]])
+        q = q[: len(q) // 3 * 3].reshape(-1, 3)
+        text = C.encode_rows(q, d)
+        lines = text.split("\n")
+        assert lines[-1] == "" and len(lines) == len(q) + 1
+        for row, line in zip(q, lines[:-1], strict=False):
+            assert line.split(" ") == [_ref_fixed(x, d) for x in row]
+            for tok in line.split(" "):
+                assert tok != "-0" and not tok.endswith(".")
+                assert "." not in tok or not tok.endswith("0")
+    assert C.encode_rows(np.array([[1250, -2000, 5]]), 3) == "1.25 -2 0.005\n"
+    assert C.face_index_text(np.array([[0, 1, 2], [2, 3, 10]])) == "0 1 2 -1\n2 3 10 -1\n"
+
+
+def test_precisions():
+    assert C.texcoord_decimals(1024) == 6  # 0.5e-6 * 1024 = 0.0005 texel
+    assert C.texcoord_decimals(100) == 4
+    for size in (1, 7, 64, 1000, 4096, 16384):
+        d = C.texcoord_decimals(size)
+        assert 0.5 * 10.0**-d * size <= C.TEXEL_PRECISION / 2
+    assert C.position_decimals(4.0) == 5  # step 1e-5 <= 4e-5
+    assert C.position_decimals(100.0) == 3
+    assert C.position_decimals(1e6) == 0
+
+
+def test_weld_shares_equal_corners_only():
+    pos = np.array([[[0, 0, 0], [1, 0, 0], [1, 1, 0]], [[0, 0, 0], [1, 1, 0], [0, 1, 0]]], float)
+    uv = np.array([[[0, 0], [1, 0], [1, 1]], [[0, 0], [1, 1], [0, 1]]], float)
+    pq, tq, tris = C.weld(pos, uv, 3, 3)
+    assert len(pq) == 4
+    np.testing.assert_array_equal(tris, [[0, 1, 2], [0, 2, 3]])
+    uv2 = uv.copy()
+    uv2[1, 0] = (0.5, 0.5)  # same position, other texcoord: not shared
+    pq, tq, tris = C.weld(pos, uv2, 3, 3)
+    assert len(pq) == 5
+    # equal after rounding to the output precision: shared
+    pos3 = pos.copy()
+    pos3[1, 0, 0] += 4e-4
+    assert len(C.weld(pos3, uv, 3, 3)[0]) == 4
+    assert len(C.weld(pos3, uv, 4, 3)[0]) == 5
+
+
+def test_room_welding(room):
+    folder, mesh = room
+    shapes = C.welded_shapes(mesh)
+    # 12 objects, each a 3 x 3 grid of quads: 16 shared corners each
+    assert sum(s.vertex_count for s in shapes) == 12 * 16
+    for s in shapes:
+        rows = np.concatenate([s.pos_q, s.uv_q], axis=1)
+        assert len(np.unique(rows, axis=0)) == len(rows)
+
+
+def test_chunks_per_page(rand):
+    _, mesh = rand
+    chunks = C.shape_chunks(mesh, 7)
+    for p in (0, 1):
+        n = int((mesh.page == p).sum())
+        mine = [f for q, f in chunks if q == p]
+        assert len(mine) == -(-n // 7) and all(len(f) <= 7 for f in mine)
+    allf = np.concatenate([f for _, f in chunks])
+    np.testing.assert_array_equal(allf, expected_order(mesh))
+
+
+# ---------------------------------------------------------------- cameras
+
+
+def _rotate(axis, angle, v):
+    axis = np.asarray(axis) / np.linalg.norm(axis)
+    v = np.asarray(v, float)
+    return (
+        v * math.cos(angle)
+        + np.cross(axis, v) * math.sin(angle)
+        + axis * np.dot(axis, v) * (1 - math.cos(angle))
+    )
+
+
+def _quat_rotate(q, v):
+    x, y, z, w = q
+    u = np.array([x, y, z])
+    return 2 * np.dot(u, v) * u + (w * w - np.dot(u, u)) * v + 2 * w * np.cross(u, v)
+
+
+CAMERAS = [
+    ((0, 0, 0), (0, 0, -1), (0, 1, 0)),  # identity
+    ((0, 0, 0), (0, 0, 1), (0, 1, 0)),  # turned round: angle pi
+    ((1, 2, 3), (1, -5, 3), (0, 0, -1)),  # straight down
+    ((1, 2, 3), (1, 9, 3), (1, 0, 0)),  # straight up
+    ((0.7, 1.3, 2.6), (3.1, 0.7, 0.5), (0, 1, 0)),
+    ((0, 0, 0), (-1, 0, 0), (0, 1, 0.3)),  # up not orthogonal
+    ((0, 0, 0), (1, 0, 0), (0, -1, 0)),  # upside down
+]
+
+
+@pytest.mark.parametrize("pos,target,up", CAMERAS)
+def test_viewpoint_orientation(pos, target, up):
+    cam = Camera(pos, target, up, 0.8)
+    right, up_o, fwd = C.camera_frame(cam)
+    v = C.view_params(cam)
+    np.testing.assert_allclose(_rotate(v.axis, v.angle, (0, 0, -1)), fwd, atol=1e-9)
+    np.testing.assert_allclose(_rotate(v.axis, v.angle, (0, 1, 0)), up_o, atol=1e-9)
+    assert 0 <= v.angle <= math.pi + 1e-12
+    q = C.rotation_to_quaternion(C.camera_rotation(cam))
+    np.testing.assert_allclose(_quat_rotate(q, np.array([0, 0, -1.0])), fwd, atol=1e-9)
+    np.testing.assert_allclose(_quat_rotate(q, np.array([0, 1.0, 0])), up_o, atol=1e-9)
+    assert np.dot(up_o, up) > 0
+
+
+def test_min_fov():
+    assert C.min_fov(Camera((0, 0, 0), (0, 0, -1), (0, 1, 0), 1.0, 4 / 3)) == 1.0
+    portrait = Camera((0, 0, 0), (0, 0, -1), (0, 1, 0), 1.0, 0.5)
+    assert C.min_fov(portrait) == pytest.approx(2 * math.atan(math.tan(0.5) * 0.5))
+    hf, vf = C.fovs_for_window(C.min_fov(portrait), 100, 200)
+    assert vf == pytest.approx(1.0) and hf == pytest.approx(C.min_fov(portrait))
+
+
+# ---------------------------------------------------------------- VRML
+
+
+def test_vrml_structure_and_round_trip(rand):
+    folder, mesh = rand
+    path = os.path.join(folder, "rand.wrl")
+    assert write_vrml(path, mesh, chunk_faces=40) == [path]
+    text = open(path, encoding="utf-8").read()
+    assert text.startswith("#VRML V2.0 utf8\n")
+    assert "Material" not in text and "Color" not in text
+    assert not os.listdir(folder) or not any(f.endswith(".tmp") for f in os.listdir(folder))
+    nodes, defs, shapes = shapes_from_classic(text)
+    types = [n["type"] for n in nodes]
+    assert types[:3] == ["WorldInfo", "NavigationInfo", "Viewpoint"]
+    nav = nodes[1]["fields"]
+    assert nav["type"] == ["WALK", "ANY"] and nav["headlight"] is False
+    assert len(nav["avatarSize"]) == 3 and nav["speed"] > 0
+    # one DEF Appearance per used page, USEd by the other shapes of the page
+    assert sorted(defs) == ["page_000", "page_001"]
+    assert text.count("DEF page_000 Appearance") == 1
+    n_shapes = sum(-(-int((mesh.page == p).sum()) // 40) for p in (0, 1))
+    assert len(shapes) == n_shapes and text.count("USE page_") == n_shapes - 2
+    urls = {"rand%20page%200.png": 0, "rand%20page%201.png": 1}
+    assert {s[0] for s in shapes} == set(urls)
+    assert all(s[3]["solid"] is False for s in shapes)
+    assert all(len(s[1]) <= 40 for s in shapes)
+    assert_same_faces(mesh, shapes, urls.__getitem__, _pos_tol(mesh))
+    # Viewpoint: the camera's position, look direction and min fov
+    vp = nodes[2]["fields"]
+    np.testing.assert_allclose(vp["position"], mesh.camera.position)
+    ax, ang = vp["orientation"][:3], vp["orientation"][3]
+    _, _, fwd = C.camera_frame(mesh.camera)
+    np.testing.assert_allclose(_rotate(ax, ang, (0, 0, -1)), fwd, atol=1e-7)
+    assert vp["fieldOfView"] == pytest.approx(C.min_fov(mesh.camera), abs=1e-8)
+    assert vp["fieldOfView"] < mesh.camera.yfov_rad  # portrait camera: horizontal is smaller
+
+
+def test_vrml_options(room):
+    folder, mesh = room
+    plain = os.path.join(folder, "opt.wrl")
+    write_vrml(plain, mesh, collision=False, solid=True, scene_name='My "room"')
+    text = open(plain, encoding="utf-8").read()
+    nodes, _, shapes = shapes_from_classic(text)
+    assert nodes[0]["fields"]["title"] == 'My "room"'
+    coll = [n for n in nodes if n["type"] == "Collision"]
+    assert len(coll) == 1 and coll[0]["fields"]["collide"] is False
+    assert len(coll[0]["fields"]["children"]) == len(shapes) == 2
+    assert nodes[1]["fields"]["type"] == ["FLY", "ANY"]  # no gravity without collisions
+    assert all("solid" not in s[3] for s in shapes)  # default TRUE
+    out = write_vrml(plain, mesh, gzip=True, collision=False, solid=True, scene_name='My "room"')
+    assert out == [plain[:-4] + ".wrz"]
+    with gzip.open(out[0], "rt", encoding="utf-8") as f:
+        assert f.read() == text
+    assert_same_faces(mesh, shapes, {"atlas_000.png": 0, "atlas_001.png": 1}.get, _pos_tol(mesh))
+
+
+def test_vrml_compact_numbers(room):
+    folder, mesh = room
+    path = os.path.join(folder, "num.wrl")
+    write_vrml(path, mesh)
+    text = open(path).read()
+    body = text[text.index("Shape") :]
+    nums = re.findall(r"-?\d+\.\d+|-?\d+", body)
+    assert nums and not [n for n in nums if "." in n and n.endswith("0")]
+    assert "-0 " not in body and "-0\n" not in body
+    # 128-texel page: 5 decimals; 4 m scene: 5 decimals
+    assert max(len(n.split(".")[1]) for n in nums if "." in n) <= 5
+
+
+def test_write_is_atomic(room, tmp_path):
+    _, mesh = room
+    path = tmp_path / "scene.glb"
+    path.write_bytes(b"old")
+    with pytest.raises(FileNotFoundError):  # pages are not in tmp_path
+        write_glb(str(path), mesh)
+    assert path.read_bytes() == b"old" and os.listdir(tmp_path) == ["scene.glb"]
+    bad = ExportMesh(**{**mesh.__dict__, "page": mesh.page + 5})
+    with pytest.raises(ValueError, match="page index"):
+        write_vrml(str(tmp_path / "x.wrl"), bad)
+    assert os.listdir(tmp_path) == ["scene.glb"]
+
+
+def test_empty_mesh(tmp_path):
+    m = ExportMesh(
+        np.zeros((0, 3, 3)),
+        np.zeros((0, 3, 2)),
+        np.zeros(0, np.int32),
+        np.zeros(0, np.int32),
+        (),
+        (),
+        np.zeros((0, 2), np.int32),
+        None,
+    )
+    for fn, name in ((write_vrml, "e.wrl"), (write_x3d, "e.x3dv"), (write_glb, "e.glb")):
+        fn(str(tmp_path / name), m)
+    shapes_from_classic((tmp_path / "e.wrl").read_text())
+    doc, shapes = shapes_from_glb(str(tmp_path / "e.glb"))
+    assert shapes == [] and "nodes" not in doc
+
+
+# ---------------------------------------------------------------- X3D
+
+
+def test_x3d_classic(rand):
+    folder, mesh = rand
+    path = os.path.join(folder, "rand.x3dv")
+    write_x3d(path, mesh, chunk_faces=64, collision=False)
+    text = open(path, encoding="utf-8").read()
+    assert text.startswith("#X3D V3.2 utf8\nPROFILE Interchange\nCOMPONENT Navigation:2\n")
+    assert "Material" not in text and "Color" not in text
+    nodes, defs, shapes = shapes_from_classic(text)
+    coll = [n for n in nodes if n["type"] == "Collision"]
+    assert coll and coll[0]["fields"]["enabled"] is False
+    urls = {"rand%20page%200.png": 0, "rand%20page%201.png": 1}
+    assert_same_faces(mesh, shapes, urls.__getitem__, _pos_tol(mesh))
+    # identical geometry text as VRML97
+    write_vrml(os.path.join(folder, "same.wrl"), mesh, chunk_faces=64, collision=False)
+    vrml = open(os.path.join(folder, "same.wrl")).read()
+    assert text.split("Shape {", 1)[1] == vrml.split("Shape {", 1)[1]
+
+
+def test_x3d_xml(rand):
+    folder, mesh = rand
+    path = os.path.join(folder, "rand.x3d")
+    write_x3d(path, mesh, encoding="xml", chunk_faces=50)
+    root, shapes = shapes_from_xml(open(path, encoding="utf-8").read())
+    urls = {"rand%20page%200.png": 0, "rand%20page%201.png": 1}
+    assert_same_faces(mesh, shapes, urls.__getitem__, _pos_tol(mesh))
+    assert all(s[3].get("solid") == "false" for s in shapes)
+    nav = root.find("Scene/NavigationInfo")
+    assert nav.get("type") == '"WALK" "ANY"' and nav.get("headlight") == "false"
+    vp = root.find("Scene/Viewpoint")
+    assert float(vp.get("fieldOfView")) == pytest.approx(C.min_fov(mesh.camera), abs=1e-8)
+    assert len(root.findall(".//Appearance[@DEF]")) == 2
+    with pytest.raises(ValueError):
+        write_x3d(path, mesh, encoding="json")
+
+
+# ---------------------------------------------------------------- glTF
+
+
+def test_glb_round_trip(rand):
+    folder, mesh = rand
+    path = os.path.join(folder, "rand.glb")
+    write_glb(path, mesh, chunk_faces=70)
+    doc, shapes = shapes_from_glb(path)
+    assert doc["extensionsUsed"] == ["KHR_materials_unlit"]
+    assert "extensionsRequired" not in doc
+    for m in doc["materials"]:
+        assert m["extensions"] == {"KHR_materials_unlit": {}} and m["doubleSided"] is True
+    assert doc["samplers"] == [
+        {"magFilter": 9729, "minFilter": 9987, "wrapS": 33071, "wrapT": 33071}
+    ]
+    _, binary = read_glb(path)
+    for i, img in enumerate(doc["images"]):
+        v = doc["bufferViews"][img["bufferView"]]
+        data = binary[v["byteOffset"] : v["byteOffset"] + v["byteLength"]]
+        assert data == open(os.path.join(folder, mesh.page_files[i]), "rb").read()
+        assert img["mimeType"] == "image/png"
+    for a in doc["accessors"]:
+        if a["type"] == "VEC3":
+            pos = glb_accessor(doc, binary, doc["accessors"].index(a))
+            assert a["min"] == [float(x) for x in pos.min(axis=0)]
+            assert a["max"] == [float(x) for x in pos.max(axis=0)]
+        if a["type"] == "SCALAR":
+            assert a["componentType"] == 5123
+    assert_same_faces(mesh, shapes, lambda m: m, _pos_tol(mesh) + 1e-4)
+    # the camera node looks along the camera's direction
+    cam_node = next(n for n in doc["nodes"] if "camera" in n)
+    _, up, fwd = C.camera_frame(mesh.camera)
+    np.testing.assert_allclose(
+        _quat_rotate(cam_node["rotation"], np.array([0, 0, -1.0])), fwd, atol=1e-9
+    )
+    np.testing.assert_allclose(cam_node["translation"], mesh.camera.position)
+    persp = doc["cameras"][0]["perspective"]
+    assert persp["yfov"] == mesh.camera.yfov_rad and 0 < persp["znear"] < persp["zfar"]
+
+
+def big_mesh(n_faces, folder):
+    """Disjoint triangles (no welding): 3 vertices per face, one page."""
+    rng = np.random.default_rng(5)
+    pos = rng.uniform(-1, 1, (n_faces, 3, 3))
+    uv = rng.uniform(0, 1, (n_faces, 3, 2))
+    import OpenImageIO as oiio
+
+    out = oiio.ImageOutput.create("big.png")
+    out.open(os.path.join(folder, "big.png"), oiio.ImageSpec(8, 8, 3, "uint8"))
+    out.write_image(np.full((8, 8, 3), 200, np.uint8))
+    out.close()
+    return ExportMesh(
+        pos,
+        uv,
+        np.zeros(n_faces, np.int32),
+        np.zeros(n_faces, np.int32),
+        ("x",),
+        ("big.png",),
+        np.array([[8, 8]], np.int32),
+        None,
+    )
+
+
+def test_glb_uint32_indices(tmp_path):
+    mesh = big_mesh(21900, str(tmp_path))  # 65700 vertices
+    write_glb(str(tmp_path / "big.glb"), mesh, chunk_faces=30000)
+    doc, shapes = shapes_from_glb(str(tmp_path / "big.glb"))
+    assert doc["accessors"][2]["componentType"] == 5125
+    write_glb(str(tmp_path / "small.glb"), mesh, chunk_faces=21845)  # 65535 vertices
+    doc, _ = shapes_from_glb(str(tmp_path / "small.glb"))
+    assert [doc["accessors"][i]["componentType"] for i in (2, 5)] == [5123, 5123]
+    assert "cameras" not in doc
+
+
+# ---------------------------------------------------------------- the NumPy renderer
+
+
+def test_render_texel_exact(tmp_path):
+    """A quad filling the view exactly, its texture at one texel per pixel:
+    every pixel centre samples a texel centre, so the render is the texture."""
+    rng = np.random.default_rng(3)
+    w, h = 48, 32
+    tex = rng.integers(0, 256, (h, w, 3)).astype(np.uint8)
+    fov = math.radians(50)
+    zd = 2.0
+    hy = zd * math.tan(fov / 2)
+    hx = hy * w / h
+    quad = np.array([[-hx, -hy, -zd], [hx, -hy, -zd], [hx, hy, -zd], [-hx, hy, -zd]])
+    quv = np.array([[0, 1], [1, 1], [1, 0], [0, 0]], float)  # v down: top of image at +y
+    tri = [[0, 1, 2], [0, 2, 3]]
+    cam = Camera((0, 0, 0), (0, 0, -1), (0, 1, 0), fov, w / h)
+    m = ExportMesh(
+        quad[tri],
+        quv[tri],
+        np.zeros(2, np.int32),
+        np.zeros(2, np.int32),
+        ("q",),
+        ("t.png",),
+        np.array([[w, h]], np.int32),
+        cam,
+    )
+    img = render(m, [tex], w, h)
+    np.testing.assert_array_equal(img, tex)
+    # seen from behind: still drawn unless culled
+    back = ExportMesh(
+        **{**m.__dict__, "positions": m.positions[:, ::-1], "page_uv": m.page_uv[:, ::-1]}
+    )
+    np.testing.assert_array_equal(render(back, [tex], w, h), tex)
+    culled, ids = render(back, [tex], w, h, cull_back=True, return_ids=True)
+    assert (ids == -1).all() and (culled == 0).all()
+    assert (render(m, [tex], w, h, cull_back=True) == tex).all()
+
+
+def test_render_room(room):
+    """Triangles crossing the camera plane (floor, walls) and occlusion."""
+    folder, mesh = room
+    img, ids = render(mesh, folder, 160, 120, return_ids=True)
+    assert (ids >= 0).all(), "a closed room covers every pixel"
+    assert img.dtype == np.uint8 and img.shape == (120, 160, 3)
+    names = np.array(mesh.object_names)[mesh.object_id[ids]]
+    assert names[60, 50] == "panel"  # in front of the far walls
+    assert names[119, 80] == "floor" and names[0, 80] == "ceiling"
+    # the single-sided panel is seen from behind: gone with back-face culling
+    _, ids2 = render(mesh, load_pages(mesh, folder), 160, 120, return_ids=True, cull_back=True)
+    assert "panel" not in set(np.array(mesh.object_names)[mesh.object_id[ids2]].ravel())
