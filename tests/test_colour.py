@@ -146,6 +146,7 @@ def test_operators_monotonic_bounded_finite(scene, probe):
 )
 def test_reinhard_drago_scale_invariant(scene, k):
     y = np.array(scene, np.float64)
+
     def g64(v):
         return np.repeat(v[None, :, None], 3, axis=2)  # float64 all the way
 
@@ -438,7 +439,9 @@ def test_glsl_matches_numpy(op):
     setup = C.shader_setup(op, s)
     body = (SHADERS / "tonemap.glsl").read_text()
     head = f"#version 450 core\n#define {setup.define}\n"
-    prog = ctx.program(vertex_shader="#version 450 core\n" + VERT, fragment_shader=head + body + FRAG)
+    prog = ctx.program(
+        vertex_shader="#version 450 core\n" + VERT, fragment_shader=head + body + FRAG
+    )
     tex = ctx.texture((W, H), 3, L.tobytes(), dtype="f4")
     tex.filter = (ctx.NEAREST, ctx.NEAREST)
     tex.use(0)
