@@ -112,20 +112,20 @@ def _export(scene: Scene, layout: Layout, files: tuple[str, ...], stage_dir: Pat
             from .exchange.vrml import write_vrml
 
             ext = ".wrz" if opts.gzip else ".wrl"
-            written += write_vrml(stage_dir / f"{stem}{ext}", mesh, gzip=opts.gzip,
+            written += write_vrml(str(stage_dir / f"{stem}{ext}"), mesh, gzip=opts.gzip,
                                   collision=opts.collision, solid=solid)
         elif fmt in ("x3d", "x3dv"):
             from .exchange.x3d import write_x3d
 
-            written += write_x3d(stage_dir / f"{stem}.x3dv", mesh, encoding="classic",
+            written += write_x3d(str(stage_dir / f"{stem}.x3dv"), mesh, encoding="classic",
                                  solid=solid)
             if fmt == "x3d":
-                written += write_x3d(stage_dir / f"{stem}.x3d", mesh, encoding="xml",
+                written += write_x3d(str(stage_dir / f"{stem}.x3d"), mesh, encoding="xml",
                                      solid=solid)
         elif fmt in ("gltf", "glb"):
             from .exchange.gltf_out import write_glb
 
-            written += write_glb(stage_dir / f"{stem}.glb", mesh)
+            written += write_glb(str(stage_dir / f"{stem}.glb"), mesh)
     return [os.path.basename(str(w)) for w in written]
 
 
@@ -213,30 +213,36 @@ def _bake_into(scene, layout, stage, stem, opts, progress, timings) -> dict:
         stats_acc.add(page.luminance, page.covered, w)
         covered_total += int(page.covered.sum())
         page_cover.append(int(page.covered.sum()))
-        np.save(spill / f"{p}.npy", np.concatenate(
-            [page.luminance, page.owner[:, :, None].view(np.float32)], axis=2))
+        _spill_page(spill, p, page)
         if check is not None:
             check.add(p, size, faces, sl.start, page)
         progress("bake", p + 1, npages)
     timings["bake"] = time.perf_counter() - t
+
+    # statistics, pass 2: the log histogram between the limits pass 1 found
+    t = time.perf_counter()
+    for p in range(npages):
+        lum, owner = _unspill_page(spill, p)
+        stats_acc.add_histogram(lum, owner >= 0, texel_weights(layout, owner))
     stats = stats_acc.result()
+    t_stats = time.perf_counter() - t
 
     # pass 2: gutter (in float), tone map, 8-bit, write pages
     t = time.perf_counter()
     files = []
     hdr_files = []
-    op = colour.make_operator(opts.tonemap, stats, exposure=opts.exposure)
+    params = colour.default_params(opts.tonemap)
+    if opts.tonemap == "exposure" and opts.exposure is not None:
+        params = replace(params, scale=opts.exposure)
     t_pack = 0.0
     for p in range(npages):
-        arr = np.load(spill / f"{p}.npy")
-        lum = np.ascontiguousarray(arr[:, :, :3])
-        owner = np.ascontiguousarray(arr[:, :, 3]).view(np.int32)
+        lum, owner = _unspill_page(spill, p)
         covered = owner >= 0
         tp = time.perf_counter()
         chart_id = np.where(covered, layout.face_chart[np.maximum(owner, 0)], -1)
         filled = post.fill_gutter(lum, covered, chart_id=chart_id)
         t_pack += time.perf_counter() - tp
-        disp = colour.apply_operator(op, filled)
+        disp = colour.tonemap_rgb(filled, None, opts.tonemap, stats, params)
         img = post.dither_to_uint8(disp)
         name = f"atlas_{p:03d}.png"
         write_image(str(stage / name), img)
@@ -249,7 +255,7 @@ def _bake_into(scene, layout, stage, stem, opts, progress, timings) -> dict:
         (spill / f"{p}.npy").unlink()
         progress("color", p + 1, npages)
     spill.rmdir()
-    timings["color"] = time.perf_counter() - t - t_pack
+    timings["color"] = time.perf_counter() - t - t_pack + t_stats
     timings["pack"] = t_pack
 
     t = time.perf_counter()
@@ -282,7 +288,8 @@ def _bake_into(scene, layout, stage, stem, opts, progress, timings) -> dict:
             "density_per_material": _density_per_material(scene, layout),
             "warnings": list(layout.warnings),
         },
-        "tonemap": colour.describe_operator(op, stats),
+        "tonemap": {"operator": opts.tonemap, "parameters": asdict(params),
+                    "statistics": _stats_dict(stats)},
         "outputs": exported,
         "timings_s": timings,
         "options": _options_dict(opts),
@@ -290,6 +297,27 @@ def _bake_into(scene, layout, stage, stem, opts, progress, timings) -> dict:
     if check is not None:
         report["check"] = check.result()
     return report
+
+
+def _spill_page(folder: Path, p: int, page: BakedPage) -> None:
+    """Float pages wait on disk between passes: memory does not grow with pages."""
+    np.save(folder / f"{p}.npy", np.concatenate(
+        [page.luminance, page.owner[:, :, None].view(np.float32)], axis=2))
+
+
+def _unspill_page(folder: Path, p: int) -> tuple[np.ndarray, np.ndarray]:
+    arr = np.load(folder / f"{p}.npy")
+    return (np.ascontiguousarray(arr[:, :, :3]),
+            np.ascontiguousarray(arr[:, :, 3]).view(np.int32))
+
+
+def _stats_dict(stats) -> dict:
+    d = {k: getattr(stats, k) for k in ("primaries", "texels", "area", "zero_texels",
+                                         "zero_area", "log_mean", "y_min", "y_max",
+                                         "hist_lo", "hist_hi")}
+    d["log_average"] = float(np.exp(stats.log_mean)) if np.isfinite(stats.log_mean) else 0.0
+    d["histogram"] = np.asarray(stats.hist).tolist()
+    return d
 
 
 def _density_per_material(scene: Scene, layout: Layout) -> dict:
