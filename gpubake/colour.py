@@ -453,7 +453,7 @@ def reinhard(Y, stats: SceneStats, params: ReinhardParams = ReinhardParams()) ->
     scale, inv_w2 = _reinhard_consts(stats, params)
     lm = np.maximum(_y64(Y), 0.0) * scale
     with np.errstate(over="ignore", invalid="ignore"):
-        yd = lm * (1.0 + lm * inv_w2) / (1.0 + lm)
+        yd = (lm / (1.0 + lm)) * (1.0 + lm * inv_w2)  # same order as tonemap.glsl
     yd = np.where(np.isinf(lm), 1.0, yd)
     return _out(yd, Y)
 

@@ -35,7 +35,8 @@ uniform float tm_reinhard_inv_white2;  // 1 / (key / Lwa * Lwhite)^2
 float tonemap_y(float Y)
 {
     float lm = max(Y, 0.0) * tm_reinhard_scale;
-    return clamp(lm * (1.0 + lm * tm_reinhard_inv_white2) / (1.0 + lm), 0.0, 1.0);
+    // lm (1 + lm/Lwhite^2) / (1 + lm), written so that no intermediate overflows
+    return clamp((lm / (1.0 + lm)) * (1.0 + lm * tm_reinhard_inv_white2), 0.0, 1.0);
 }
 
 #elif defined(TONEMAP_DRAGO)
