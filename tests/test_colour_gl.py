@@ -1,0 +1,58 @@
+"""The colour fragment shader against its NumPy twins, on llvmpipe."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gpubake import colour, falsecolor
+from gpubake.tolerances import TOL
+
+pytestmark = pytest.mark.gl
+
+
+def _page(rng, h=64, w=96):
+    """Luminance spanning 1e-6 .. 1e9 cd/m2 with zeros, coloured."""
+    y = 10.0 ** rng.uniform(-6, 9, (h, w))
+    rgb = y[..., None] * rng.uniform(0.2, 1.0, (h, w, 3))
+    rgb[rng.uniform(size=(h, w)) < 0.05] = 0.0
+    return rgb.astype(np.float32)
+
+
+@pytest.mark.parametrize("op", ["exposure", "reinhard", "drago", "ward-histogram"])
+def test_tonemap_shader_equals_twin(ctx, op):
+    from gpubake.gl.colour import GLColour
+
+    rng = np.random.default_rng(4)
+    L = _page(rng)
+    cov = np.ones(L.shape[:2], bool)
+    acc = colour.StatsAccumulator()
+    acc.add(L, cov)
+    acc.add_histogram(L, cov)
+    stats = acc.result()
+    setup = colour.shader_setup(op, stats)
+    gl = GLColour(ctx, {setup.define: True}, setup.uniforms, setup.lut)
+    got = np.round(gl.apply(L) * 255)
+    want = np.round(colour.tonemap_rgb(L, cov, op, stats) * 255)
+    assert np.abs(got - want).max() <= TOL.tonemap_lsb
+    assert np.isfinite(got).all()
+
+
+def test_false_colour_shader_equals_twin(ctx):
+    from gpubake.gl.colour import GLColour
+
+    rng = np.random.default_rng(5)
+    L = _page(rng)
+    table = falsecolor.generated_table(1e9, 10, log_decades=15)
+    u = falsecolor.shader_setup(table)
+    defs = {"FALSECOLOR": True}
+    gl = GLColour(ctx, defs, {**u, "u_y_weights": colour.y_weights("rec709")})
+    got = np.round(gl.apply(L) * 255)
+    Y = colour.luminance(L.astype(np.float64))
+    want = np.round(falsecolor.false_color(Y, None, table) * 255)
+    # float32 Y in the shader vs float64 here: only texels within rounding of a band edge
+    # may fall into the neighbouring band
+    edges = np.asarray(table._edges, np.float64)
+    near = np.min(np.abs(Y[..., None] - edges) / np.maximum(edges, 1e-30), axis=-1) < 1e-6
+    bad = np.any(got != want, axis=-1)
+    assert not (bad & ~near).any()
