@@ -2,8 +2,8 @@
 // Usage: node tests/gltf_validate.mjs FILE
 // Prints the validator's JSON report on stdout; exit status 0 when the report
 // has no errors, 1 when it has, 2 when the validator could not run.
-// The package is resolved from NODE_PATH or the global npm folder
-// (npm install -g gltf-validator).
+// The package is resolved from NODE_PATH (tests/test_viewers.py puts
+// .ci/node_modules there) or else the global npm folder (npm install -g gltf-validator).
 import { createRequire } from "node:module";
 import { execSync } from "node:child_process";
 import fs from "node:fs";
