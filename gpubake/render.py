@@ -18,9 +18,13 @@ Conventions (the same as the writers in :mod:`gpubake.exchange`):
   barycentrics are perspective-correct; nearest depth wins (ties: lower face
   index). Both sides are drawn (``solid FALSE``/``doubleSided``) unless
   ``cull_back=True``.
-* Texture lookup: bilinear, clamp-to-edge, on mip level 0 (what a GPU uses
-  where textures are magnified; minified areas differ from a mipmapping viewer),
-  texel ``(x, y)`` at ``(u * W - 0.5, v * H - 0.5)`` with v down from the top.
+* Texture lookup: clamp-to-edge, texel ``(x, y)`` at ``(u * W - 0.5, v * H - 0.5)``
+  with v down from the top; bilinear where the texture is magnified, trilinear
+  (LINEAR_MIPMAP_LINEAR) over a 2 x 2 box-filtered mip pyramid where it is
+  minified, the level of detail from the exact screen-space derivatives of
+  (u, v) (a GPU approximates them per 2 x 2 pixel quad and builds its own
+  pyramid, so minified areas agree less closely than magnified ones).
+  ``mipmap=False`` samples level 0 only.
   Interpolation is done on the stored (sRGB-encoded) values, as a viewer
   without sRGB texture formats does; the output is those values.
 """
@@ -79,6 +83,47 @@ def sample_bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray
     return top * (1 - fy) + bot * fy
 
 
+def mip_pyramid(img: np.ndarray) -> list[np.ndarray]:
+    """Mip levels of ``img`` down to 1 x 1: each level the 2 x 2 box average of
+    the previous one (an odd last row/column is averaged into the one before)."""
+    levels = [np.asarray(img, np.float64)]
+    while max(levels[-1].shape[:2]) > 1:
+        a = levels[-1]
+        h, w = a.shape[:2]
+        if w > 1:
+            b = a[:, 0 : w // 2 * 2 : 2] + a[:, 1 : w // 2 * 2 : 2]
+            b = b / 2
+            if w % 2:
+                b[:, -1] = (2 * b[:, -1] + a[:, -1]) / 3
+            a = b
+        if h > 1:
+            b = (a[0 : h // 2 * 2 : 2] + a[1 : h // 2 * 2 : 2]) / 2
+            if h % 2:
+                b[-1] = (2 * b[-1] + a[-1]) / 3
+            a = b
+        levels.append(a)
+    return levels
+
+
+def sample_trilinear(
+    levels: list[np.ndarray], u: np.ndarray, v: np.ndarray, lod: np.ndarray
+) -> np.ndarray:
+    """LINEAR_MIPMAP_LINEAR lookup: bilinear on level 0 where ``lod <= 0``
+    (magnification), else a blend of the two levels around ``lod``."""
+    lod = np.clip(np.nan_to_num(lod, nan=0.0, posinf=len(levels) - 1.0), 0.0, len(levels) - 1.0)
+    out = np.empty(u.shape + (levels[0].shape[2],))
+    lo = np.floor(lod).astype(np.int64)
+    frac = (lod - lo)[:, None]
+    for k in np.unique(lo):
+        sel = lo == k
+        a = sample_bilinear(levels[k], u[sel], v[sel])
+        if k + 1 < len(levels):
+            b = sample_bilinear(levels[k + 1], u[sel], v[sel])
+            a = a * (1 - frac[sel]) + b * frac[sel]
+        out[sel] = a
+    return out
+
+
 def render(
     mesh: ExportMesh,
     pages: Sequence[np.ndarray] | str,
@@ -89,13 +134,16 @@ def render(
     background: tuple[float, float, float] = (0.0, 0.0, 0.0),
     near: float = 1e-3,
     cull_back: bool = False,
+    mipmap: bool = True,
     as_uint8: bool = True,
     return_ids: bool = False,
 ):
     """Render ``mesh`` unlit from ``camera`` (default ``mesh.camera``).
 
     pages: the page images ((H, W, 3) arrays in [0, 1], or uint8) or the folder
-    holding ``mesh.page_files``. Returns (height, width, 3) uint8 (``as_uint8``)
+    holding ``mesh.page_files``. background: colour where no face is hit (the
+    VRML/X3D writers emit a black Background; view3dscene shows glTF scenes on
+    its own 0.1 grey). Returns (height, width, 3) uint8 (``as_uint8``)
     or float64 in [0, 1]; with ``return_ids`` also the (height, width) int64
     face index buffer (-1 where no face).
     """
@@ -110,6 +158,7 @@ def render(
         else np.asarray(p, np.float64)
         for p in pages
     ]
+    pyramids: dict[int, list[np.ndarray]] = {}
     right, up, fwd = camera_frame(cam)
     hfov, vfov = fovs_for_window(min_fov(cam), width, height)
     tx, ty = math.tan(hfov / 2), math.tan(vfov / 2)
@@ -176,13 +225,48 @@ def render(
     hit = ids >= 0
     if hit.any():
         fid = ids[hit]
-        b = bary[hit]
-        uv = np.einsum("nk,nkc->nc", b, np.asarray(mesh.page_uv, np.float64)[fid])
+        page_uv = np.asarray(mesh.page_uv, np.float64)[fid]
+        uv = np.einsum("nk,nkc->nc", bary[hit], page_uv)
         page = np.asarray(mesh.page)[fid]
+        if mipmap:
+            # (u, v) one pixel to the right and one down, on the same face's plane
+            jj, ii = np.nonzero(hit)
+            mats = np.linalg.inv(np.transpose(cv[fid], (0, 2, 1)))
+            px = 2.0 * tx / width
+            py = 2.0 * ty / height
+
+            def uv_at(x, y):
+                ray = np.stack([x, y, np.ones_like(x)], axis=1)
+                w = np.einsum("nij,nj->ni", mats, ray)
+                return np.einsum("nk,nkc->nc", w / w.sum(axis=1, keepdims=True), page_uv)
+
+            x0, y0 = xs[ii], ys[jj]
+            du_dx = uv_at(x0 + px, y0) - uv
+            du_dy = uv_at(x0, y0 - py) - uv
         col = np.empty((fid.size, 3))
         for p in np.unique(page):
             sel = page == p
-            col[sel] = sample_bilinear(pages[int(p)], uv[sel, 0], uv[sel, 1])[:, :3]
+            tex = pages[int(p)]
+            if mipmap:
+                size = np.array([tex.shape[1], tex.shape[0]], np.float64)
+                rho = np.maximum(
+                    np.linalg.norm(du_dx[sel] * size, axis=1),
+                    np.linalg.norm(du_dy[sel] * size, axis=1),
+                )
+                with np.errstate(divide="ignore"):
+                    lod = np.log2(rho)
+                col[sel] = sample_trilinear(_pyramid(tex, pyramids), uv[sel, 0], uv[sel, 1], lod)[
+                    :, :3
+                ]
+            else:
+                col[sel] = sample_bilinear(tex, uv[sel, 0], uv[sel, 1])[:, :3]
         img[hit] = col
     out = np.clip(np.rint(img * 255.0), 0, 255).astype(np.uint8) if as_uint8 else img
     return (out, ids) if return_ids else out
+
+
+def _pyramid(tex: np.ndarray, cache: dict[int, list[np.ndarray]]) -> list[np.ndarray]:
+    key = id(tex)
+    if key not in cache:
+        cache[key] = mip_pyramid(tex)
+    return cache[key]

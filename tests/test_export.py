@@ -606,7 +606,7 @@ def test_vrml_structure_and_round_trip(rand):
     assert write_vrml(path, mesh, chunk_faces=40) == [path]
     text = open(path, encoding="utf-8").read()
     assert text.startswith("#VRML V2.0 utf8\n")
-    assert "Material" not in text and "Color" not in text
+    assert not re.search(r"\b(Material|Color)\b", text)
     assert not os.listdir(folder) or not any(f.endswith(".tmp") for f in os.listdir(folder))
     nodes, defs, shapes = shapes_from_classic(text)
     types = [n["type"] for n in nodes]
@@ -706,7 +706,7 @@ def test_x3d_classic(rand):
     write_x3d(path, mesh, chunk_faces=64, collision=False)
     text = open(path, encoding="utf-8").read()
     assert text.startswith("#X3D V3.2 utf8\nPROFILE Interchange\nCOMPONENT Navigation:2\n")
-    assert "Material" not in text and "Color" not in text
+    assert not re.search(r"\b(Material|Color)\b", text)
     nodes, defs, shapes = shapes_from_classic(text)
     coll = [n for n in nodes if n["type"] == "Collision"]
     assert coll and coll[0]["fields"]["enabled"] is False

@@ -20,7 +20,8 @@ mean 1.1 / p99 10, a half-texel shift mean 3.7, and v not flipped (t = v
 instead of 1 - v) far more. The test scene is magnified everywhere (about 7
 pixels per texel), so the GPU's mipmaps play no part; view3dscene applies no
 gamma to unlit textures (VRML/X3D Appearance without Material, glTF
-KHR_materials_unlit).
+KHR_materials_unlit). Where a page is minified view3dscene uses mipmaps, which
+the render's trilinear lookup follows loosely (test_view3dscene_minified_mipmaps).
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ from gpubake.exchange.gltf_out import write_glb  # noqa: E402
 from gpubake.exchange.vrml import write_vrml  # noqa: E402
 from gpubake.exchange.x3d import write_x3d  # noqa: E402
 from gpubake.render import load_image, render  # noqa: E402
+from gpubake.stages import Camera, ExportMesh  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 TOVRMLX3D = shutil.which("tovrmlx3d")
@@ -245,6 +247,60 @@ def test_view3dscene_matches_render(scene, key, width, height, tmp_path):
     assert not within(compare(shot, other, ids, mesh))
     if not solid:  # the single-sided panel is visible from behind
         assert (np.array(mesh.object_names)[mesh.object_id[ids[ids >= 0]]] == "panel").any()
+
+
+def minified_scene(folder):
+    """A 4 m floor and a 3 m wall sharing one fine 256 x 256 page, seen low and
+    from afar: the page is minified (up to ~8 texels per pixel on the floor)."""
+    import OpenImageIO as oiio
+
+    n = 256
+    yy, xx = np.mgrid[0:n, 0:n]
+    tex = np.stack([(xx * 7) % 256, (yy * 5) % 256, ((xx // 4 + yy // 4) % 2) * 200 + 20], -1)
+    out = oiio.ImageOutput.create("fine.png")
+    out.open(os.path.join(folder, "fine.png"), oiio.ImageSpec(n, n, 3, "uint8"))
+    out.write_image(tex.astype(np.uint8))
+    out.close()
+    floor = np.array([(-2, 0, -4), (-2, 0, 0), (2, 0, 0), (2, 0, -4)], float)
+    wall = np.array([(-2, 0, -4), (2, 0, -4), (2, 3, -4), (-2, 3, -4)], float)
+    floor_uv = np.array([(0, 0), (0, 1), (0.5, 1), (0.5, 0)])
+    wall_uv = np.array([(0.5, 1), (1, 1), (1, 0), (0.5, 0)])
+    tri = [[0, 1, 2], [0, 2, 3]]
+    cam = Camera((0, 0.4, 1.5), (0, 0.2, -4), (0, 1, 0), np.radians(50), 4 / 3, "low")
+    return ExportMesh(
+        np.concatenate([floor[tri], wall[tri]]),
+        np.concatenate([floor_uv[tri], wall_uv[tri]]),
+        np.zeros(4, np.int32),
+        np.array([0, 0, 1, 1], np.int32),
+        ("floor", "wall"),
+        ("fine.png",),
+        np.array([[n, n]], np.int32),
+        cam,
+    )
+
+
+@needs_view3dscene
+def test_view3dscene_minified_mipmaps(tmp_path):
+    """Where the page is minified, view3dscene samples mipmaps (trilinear) for
+    VRML ImageTexture and glTF LINEAR_MIPMAP_LINEAR alike; the render's trilinear
+    lookup follows it loosely (the GPU's pyramid and per-quad derivatives
+    differ), its level-0 lookup does not at all. Measured: VRML mean 0.7 /
+    p99 4, glTF mean 1.2 / p99 8 with mipmaps; mean 15 / p99 100 without."""
+    folder = str(tmp_path)
+    mesh = minified_scene(folder)
+    files = [write_vrml(os.path.join(folder, "fine.wrl"), mesh)[0],
+             write_glb(os.path.join(folder, "fine.glb"), mesh)[0]]  # fmt: skip
+    for path in files:
+        shot, warnings = view3dscene_shot(folder, os.path.basename(path), W, H, tmp_path)
+        assert warnings == []
+        # the sky: VRML/X3D get Background black; view3dscene's own for glTF is 0.1 grey
+        bg = (0.0,) * 3 if path.endswith(".wrl") else (26 / 255,) * 3
+        mine, ids = render(mesh, folder, W, H, background=bg, return_ids=True)
+        stats = compare(shot, mine, ids, mesh)
+        print(f"{os.path.basename(path)} minified: {json.dumps(stats)}")
+        assert stats["mean"] <= 2.5 and stats["p99"] <= 14, stats
+        flat = render(mesh, folder, W, H, background=bg, mipmap=False)
+        assert compare(shot, flat, ids, mesh)["mean"] > 5
 
 
 # ---------------------------------------------------------------- glTF validator

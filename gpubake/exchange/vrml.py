@@ -6,6 +6,7 @@ Structure of the file::
     WorldInfo { title "..." info [...] }
     NavigationInfo { type [ "WALK", "ANY" ] headlight FALSE speed .. avatarSize [..] }
     Viewpoint { position .. orientation .. fieldOfView .. description ".." }
+    Background { skyColor [ 0 0 0 ] }
     Collision { collide FALSE children [          # only with collision=False
       Shape {
         appearance DEF page_000 Appearance {
@@ -132,7 +133,8 @@ def classic_text(
             f"  fieldOfView {C.fmt_float(v.field_of_view, 9)}\n"
             f"  description {C.vrml_string(v.description)}\n}}\n"
         )
-    yield "\n"
+    # the specified default background (black); view3dscene's own is dark grey
+    yield "Background { skyColor [ 0 0 0 ] }\n\n"
     indent = ""
     if not collision:
         field = "enabled" if x3d else "collide"

@@ -117,6 +117,7 @@ def xml_text(
             f"fieldOfView='{C.fmt_float(v.field_of_view, 9)}' "
             f"description={quoteattr(v.description)}/>\n"
         )
+    yield "<Background skyColor='0 0 0'/>\n"
     if not collision:
         yield "<Collision enabled='false'>\n"
     defined: set[int] = set()
