@@ -202,7 +202,9 @@ def make_layout(scene: Scene, opts: LayoutOptions) -> Layout:
     warnings: list[str] = []
     a3 = _tri_area3(scene.positions)
     dens_t = triangle_density(scene, opts)
-    limit = opts.atlas_size - 2 * opts.padding
+    from .pack import max_content_size
+
+    limit = max_content_size(opts.atlas_size, opts.padding)
     if limit < 1:
         raise LayoutError(f"--atlas-size {opts.atlas_size} leaves no room for --padding "
                           f"{opts.padding}")

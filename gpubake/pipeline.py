@@ -125,7 +125,7 @@ def _export(scene: Scene, layout: Layout, files: tuple[str, ...], stage_dir: Pat
         elif fmt in ("gltf", "glb"):
             from .exchange.gltf_out import write_glb
 
-            written += write_glb(str(stage_dir / f"{stem}.glb"), mesh)
+            written += write_glb(str(stage_dir / f"{stem}.glb"), mesh, solid=solid)
     return [os.path.basename(str(w)) for w in written]
 
 
@@ -152,8 +152,15 @@ def _commit_dir(tmp: Path, outdir: Path) -> None:
 
 # ---------------------------------------------------------------- main entry
 def bake(scene_path: str | os.PathLike, outdir: str | os.PathLike,
-         opts: BakeOptions = BakeOptions()) -> dict:
-    """Bake a scene into ``outdir``; returns the report (also written as report.json)."""
+         opts: BakeOptions = BakeOptions(), extra_report: dict | None = None,
+         page_baker=None) -> dict:
+    """Bake a scene into ``outdir``; returns the report (also written as report.json).
+
+    extra_report: entries merged into report.json (e.g. a batch's input hash), written
+    before the folder is renamed into place. page_baker: optional replacement of
+    :func:`make_baker`'s callable, ``(page, size, FaceData, first_face) -> BakedPage``
+    (used to bake pages elsewhere, e.g. on Dask workers).
+    """
     progress = Progress(opts.quiet)
     timings: dict[str, float] = {}
     t_all = time.perf_counter()
@@ -170,7 +177,8 @@ def bake(scene_path: str | os.PathLike, outdir: str | os.PathLike,
     stem = Path(scene_path).stem
     stage = _stage_dir(outdir)
     try:
-        report = _bake_into(scene, layout, stage, stem, opts, progress, timings)
+        report = _bake_into(scene, layout, stage, stem, opts, progress, timings, page_baker)
+        report.update(extra_report or {})
         report["timings_s"]["total"] = time.perf_counter() - t_all
         (stage / "report.json").write_text(json.dumps(report, indent=2, default=_json_default))
         _commit_dir(stage, outdir)
@@ -190,10 +198,13 @@ def _json_default(o):
     raise TypeError(type(o))
 
 
-def _bake_into(scene, layout, stage, stem, opts, progress, timings) -> dict:
+def _bake_into(scene, layout, stage, stem, opts, progress, timings, page_baker=None) -> dict:
     from . import colour, post
 
-    bake_page, renderer = make_baker(scene, opts)
+    if page_baker is not None:
+        bake_page, renderer = page_baker, getattr(page_baker, "renderer", "external")
+    else:
+        bake_page, renderer = make_baker(scene, opts)
     npages = layout.page_count
     spill = stage / ".float"
     spill.mkdir()
