@@ -47,6 +47,23 @@ def _add_bake_options(p: argparse.ArgumentParser) -> None:
                    choices=["reinhard", "exposure", "drago", "ward-histogram"])
     p.add_argument("--exposure", type=_positive(float), default=None,
                    help="manual scale for --tonemap exposure (default: Ward 1994 automatic)")
+    p.add_argument("--primaries", choices=["rec709", "radiance"], default="rec709",
+                   help="CIE Y weights of the RGB primaries for luminance statistics and "
+                        "false colours (default rec709: 0.2126 0.7152 0.0722)")
+    fc = p.add_argument_group("false colour (instead of tone mapping)")
+    fc.add_argument("--false-color", metavar="TABLE", default=None,
+                    help="luminance bands table (.json or .csv, see README)")
+    fc.add_argument("--fc-max", type=_positive(float), default=None,
+                    help="generated scale: top of the scale in cd/m2 (like Radiance falsecolor)")
+    fc.add_argument("--fc-steps", type=_positive(int), default=8, help="generated scale: bands")
+    fc.add_argument("--fc-log", type=_positive(float), default=None, metavar="DECADES",
+                    help="generated scale: logarithmic over DECADES decades below --fc-max")
+    fc.add_argument("--fc-palette", choices=["def", "viridis"], default="def",
+                    help="generated scale: falsecolor's default palette or viridis")
+    fc.add_argument("--fc-smooth", action="store_true",
+                    help="generated scale: continuous colours instead of steps")
+    fc.add_argument("--fc-contours", action="store_true",
+                    help="draw band-edge contour lines (black, one texel wide per side)")
     p.add_argument("--hdr", action="store_true",
                    help="also write atlas_NNN.exr (linear L, float32 RGB + coverage alpha)")
     p.add_argument("--backend", choices=["gl", "reference"], default="gl",
@@ -72,7 +89,10 @@ def _bake_options(a: argparse.Namespace):
         layout=LayoutOptions(atlas_size=a.atlas_size, texel_size=a.texel_size,
                              padding=a.padding, texture_density=not a.no_texture_density),
         backend=a.backend, gl_backend=a.gl_backend, device=a.device, formats=a.format,
-        tonemap=a.tonemap, exposure=a.exposure, hdr=a.hdr, check=a.check, gzip=a.gzip,
+        tonemap=a.tonemap, exposure=a.exposure, hdr=a.hdr, primaries=a.primaries,
+        false_color=a.false_color or ("generated" if a.fc_max is not None else None),
+        fc_max=a.fc_max, fc_steps=a.fc_steps, fc_log=a.fc_log, fc_palette=a.fc_palette,
+        fc_smooth=a.fc_smooth, fc_contours=a.fc_contours, check=a.check, gzip=a.gzip,
         collision=not a.no_collision, quiet=a.quiet)
 
 

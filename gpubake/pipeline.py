@@ -34,6 +34,14 @@ class BakeOptions:
     formats: tuple[str, ...] = ("vrml",)
     tonemap: str = "reinhard"
     exposure: float | None = None
+    primaries: str = "rec709"  # CIE Y weights: "rec709" or "radiance"
+    false_color: str | None = None  # table file (JSON/CSV), or "generated" for --fc-*
+    fc_max: float | None = None
+    fc_steps: int = 8
+    fc_log: float | None = None
+    fc_palette: str = "def"
+    fc_smooth: bool = False
+    fc_contours: bool = False
     hdr: bool = False
     check: bool = False
     gzip: bool = False
@@ -87,6 +95,87 @@ def texel_weights(layout: Layout, owner: np.ndarray) -> np.ndarray:
     cov = owner >= 0
     w[cov] = area[layout.face_chart[owner[cov]]]
     return w
+
+
+# ---------------------------------------------------------------- colour
+def false_color_table(opts: BakeOptions):
+    """The false-colour table of the options, or None (tone mapping)."""
+    from . import falsecolor
+
+    if opts.false_color is None:
+        return None
+    if opts.false_color != "generated":
+        return falsecolor.load_table(opts.false_color)
+    if opts.fc_max is None:
+        from .errors import OptionError
+
+        raise OptionError("--fc-steps/--fc-log/--fc-palette need --fc-max (the top of the "
+                          "scale, cd/m2)")
+    return falsecolor.generated_table(opts.fc_max, opts.fc_steps, opts.fc_log, opts.fc_palette,
+                                      opts.fc_smooth)
+
+
+class Colourer:
+    """Turns a float page into 8-bit display colours: tone mapping of the final L, or
+    false colours of its photometric Y. The GL backend runs colour.frag; the reference
+    backend runs the NumPy twins."""
+
+    def __init__(self, opts: BakeOptions, stats, table) -> None:
+        from . import colour, falsecolor
+
+        self.opts = opts
+        self.stats = stats
+        self.table = table
+        self.params = None
+        self.gl = None
+        if table is None:
+            self.params = colour.default_params(opts.tonemap)
+            if opts.tonemap == "exposure" and opts.exposure is not None:
+                self.params = replace(self.params, scale=opts.exposure)
+        if opts.backend == "gl":
+            from .gl.colour import GLColour
+            from .gl.context import get_context
+
+            ctx = get_context(opts.gl_backend, opts.device)
+            if table is None:
+                setup = colour.shader_setup(opts.tonemap, stats, self.params)
+                self.gl = GLColour(ctx, {setup.define: True}, setup.uniforms, setup.lut)
+            else:
+                defs: dict[str, object] = {"FALSECOLOR": True}
+                if table.smooth:
+                    defs["FALSECOLOR_SMOOTH"] = True
+                u = dict(falsecolor.shader_setup(table))
+                u["u_y_weights"] = colour.y_weights(opts.primaries)
+                self.gl = GLColour(ctx, defs, u)
+
+    def __call__(self, lum: np.ndarray, covered: np.ndarray) -> np.ndarray:
+        from . import colour, falsecolor, post
+
+        if self.gl is not None:
+            disp = self.gl.apply(lum)
+        elif self.table is None:
+            disp = colour.tonemap_rgb(lum, None, self.opts.tonemap, self.stats, self.params)
+        else:
+            y = colour.luminance(lum.astype(np.float64), self.opts.primaries)
+            disp = falsecolor.false_color(y, None, self.table)
+        if self.table is None:
+            return post.dither_to_uint8(disp)
+        if self.opts.fc_contours:
+            y = colour.luminance(lum.astype(np.float64), self.opts.primaries)
+            m = falsecolor.contour_mask(y, covered, self.table)
+            disp = disp.copy()
+            disp[m] = 0.0
+        return post.quantize_uint8(disp)  # exact band colours: no dither
+
+    def describe(self) -> dict:
+        if self.table is None:
+            return {"mode": "tonemap", "operator": self.opts.tonemap,
+                    "parameters": asdict(self.params), "primaries": self.stats.primaries,
+                    "statistics": _stats_dict(self.stats), "dither": "ordered (Bayer 8x8)",
+                    "encoding": "sRGB (IEC 61966-2-1 piecewise)"}
+        return {"mode": "false-color", "table": self.table.to_dict(),
+                "primaries": self.opts.primaries, "contours": self.opts.fc_contours,
+                "legend": "legend.png", "statistics": _stats_dict(self.stats)}
 
 
 # ---------------------------------------------------------------- export
@@ -166,6 +255,7 @@ def bake(scene_path: str | os.PathLike, outdir: str | os.PathLike,
     t_all = time.perf_counter()
 
     t = time.perf_counter()
+    table = false_color_table(opts)  # a bad table fails before any work too
     scene = load_gltf(scene_path)  # validates everything before any work
     timings["load"] = time.perf_counter() - t
 
@@ -177,7 +267,8 @@ def bake(scene_path: str | os.PathLike, outdir: str | os.PathLike,
     stem = Path(scene_path).stem
     stage = _stage_dir(outdir)
     try:
-        report = _bake_into(scene, layout, stage, stem, opts, progress, timings, page_baker)
+        report = _bake_into(scene, layout, stage, stem, opts, progress, timings, page_baker,
+                            table)
         report.update(extra_report or {})
         report["timings_s"]["total"] = time.perf_counter() - t_all
         (stage / "report.json").write_text(json.dumps(report, indent=2, default=_json_default))
@@ -198,7 +289,8 @@ def _json_default(o):
     raise TypeError(type(o))
 
 
-def _bake_into(scene, layout, stage, stem, opts, progress, timings, page_baker=None) -> dict:
+def _bake_into(scene, layout, stage, stem, opts, progress, timings, page_baker=None,
+               table=None) -> dict:
     from . import colour, post
 
     if page_baker is not None:
@@ -211,7 +303,7 @@ def _bake_into(scene, layout, stage, stem, opts, progress, timings, page_baker=N
 
     # pass 1: bake each page, spill the float page, accumulate scene statistics
     t = time.perf_counter()
-    stats_acc = colour.StatsAccumulator()
+    stats_acc = colour.StatsAccumulator(opts.primaries)
     covered_total = 0
     check = CheckAccumulator(scene, layout) if opts.check else None
     page_cover = []
@@ -242,9 +334,11 @@ def _bake_into(scene, layout, stage, stem, opts, progress, timings, page_baker=N
     t = time.perf_counter()
     files = []
     hdr_files = []
-    params = colour.default_params(opts.tonemap)
-    if opts.tonemap == "exposure" and opts.exposure is not None:
-        params = replace(params, scale=opts.exposure)
+    colourer = Colourer(opts, stats, table)
+    if table is not None:
+        from .falsecolor import write_legend
+
+        write_legend(stage / "legend.png", table)
     t_pack = 0.0
     for p in range(npages):
         lum, owner = _unspill_page(spill, p)
@@ -253,8 +347,7 @@ def _bake_into(scene, layout, stage, stem, opts, progress, timings, page_baker=N
         chart_id = np.where(covered, layout.face_chart[np.maximum(owner, 0)], -1)
         filled = post.fill_gutter(lum, covered, chart_id=chart_id)
         t_pack += time.perf_counter() - tp
-        disp = colour.tonemap_rgb(filled, None, opts.tonemap, stats, params)
-        img = post.dither_to_uint8(disp)
+        img = colourer(filled, covered)
         name = f"atlas_{p:03d}.png"
         write_image(str(stage / name), img)
         files.append(name)
@@ -299,8 +392,7 @@ def _bake_into(scene, layout, stage, stem, opts, progress, timings, page_baker=N
             "density_per_material": _density_per_material(scene, layout),
             "warnings": list(layout.warnings),
         },
-        "tonemap": {"operator": opts.tonemap, "parameters": asdict(params),
-                    "statistics": _stats_dict(stats)},
+        "color": colourer.describe(),
         "outputs": exported,
         "timings_s": timings,
         "options": _options_dict(opts),
