@@ -209,7 +209,7 @@ def make_layout(scene: Scene, opts: LayoutOptions) -> Layout:
         raise LayoutError(f"--atlas-size {opts.atlas_size} leaves no room for --padding "
                           f"{opts.padding}")
 
-    tri_l, side_l, uv_l, chart_l, dens_l = [], [], [], [], []
+    tri_l, uv_l, chart_l, dens_l = [], [], [], []
     nchart = 0
     jobs, job_obj = [], []
     for oi, info in enumerate(scene.meshes):
@@ -232,7 +232,7 @@ def make_layout(scene: Scene, opts: LayoutOptions) -> Layout:
             nchart += lab.max() + 1
     if jobs:
         res = _run_xatlas(jobs, opts, warnings, [scene.meshes[o].name for o, _, _ in job_obj])
-        for (oi, keep, density), (uv, lab) in zip(job_obj, res):
+        for (_oi, keep, density), (uv, lab) in zip(job_obj, res):
             _, lab = np.unique(lab, return_inverse=True)
             lab = lab.reshape(-1)
             tri_l.append(keep)
