@@ -2,10 +2,15 @@
 
 This module is the *oracle* the GPU bake is tested against. It deliberately
 shares no logic with the shaders: coverage is decided by exact polygon
-clipping (Sutherland-Hodgman of the triangle against the texel square) instead
-of a separating-axis test, and the nearest point of a triangle is found with
-exact orientation predicates plus clamped projections onto the three edge
-segments instead of Ericson's Voronoi-region routine.
+clipping (Sutherland-Hodgman of the triangle against the texel square, with
+exact-sign fast paths for "disjoint" and "square fully inside") instead of a
+separating-axis test, and the nearest point of a triangle is found with exact
+orientation predicates plus clamped projections onto the three edge segments
+instead of Ericson's Voronoi-region routine.
+
+Candidates are generated per face and texel row from conservative row spans
+(the row walk of METHOD.txt 2.1), processed in bounded chunks; about 1 us of
+CPU per candidate pair (a fully covered 2048^2 page of 10k faces: ~5 s).
 
 Conventions (see :mod:`gpubake.stages`): page texel space has ``x`` to the
 right and ``y`` downwards, texel ``(i, j)`` covers ``[i, i+1) x [j, j+1)`` and
@@ -59,6 +64,8 @@ __all__ = [
     "bake_page",
     "random_triangles",
     "coverage_audit",
+    "DEFAULT_CHUNK",
+    "TRIANGLE_KINDS",
 ]
 
 DEFAULT_CHUNK = 1 << 18
@@ -877,6 +884,8 @@ def random_triangles(
       large    - size up to half the page.
     Either winding. Returns (n, 3, 2) of ``dtype`` (float32 by default, the
     precision the GPU receives), all corners inside [0, width] x [0, height].
+    Note that "large" triangles cover ~1-10 % of the page each: leave that
+    kind out for thousands of triangles in a big page.
     """
     kinds = list(kinds)
     pick = rng.integers(0, len(kinds), n)
