@@ -139,20 +139,24 @@ class Colourer:
             ctx = get_context(opts.gl_backend, opts.device)
             if table is None:
                 setup = colour.shader_setup(opts.tonemap, stats, self.params)
-                self.gl = GLColour(ctx, {setup.define: True}, setup.uniforms, setup.lut)
+                self.gl = GLColour(ctx, {setup.define: True}, setup.uniforms, setup.lut,
+                                   output="dither")
             else:
                 defs: dict[str, object] = {"FALSECOLOR": True}
                 if table.smooth:
                     defs["FALSECOLOR_SMOOTH"] = True
                 u = dict(falsecolor.shader_setup(table))
                 u["u_y_weights"] = colour.y_weights(opts.primaries)
-                self.gl = GLColour(ctx, defs, u)
+                self.gl = GLColour(ctx, defs, u,
+                                   output="float" if opts.fc_contours else "round")
 
     def __call__(self, lum: np.ndarray, covered: np.ndarray) -> np.ndarray:
         from . import colour, falsecolor, post
 
         if self.gl is not None:
             disp = self.gl.apply(lum)
+            if disp.dtype == np.uint8:
+                return disp  # dithered / rounded in the shader
         elif self.table is None:
             disp = colour.tonemap_rgb(lum, None, self.opts.tonemap, self.stats, self.params)
         else:

@@ -36,6 +36,14 @@ def test_tonemap_shader_equals_twin(ctx, op):
     want = np.round(colour.tonemap_rgb(L, cov, op, stats) * 255)
     assert np.abs(got - want).max() <= TOL.tonemap_lsb
     assert np.isfinite(got).all()
+    # 8-bit output dithered in the shader equals post.dither_to_uint8 of the twin to +-1
+    from gpubake import post
+
+    gl8 = GLColour(ctx, {setup.define: True}, setup.uniforms, setup.lut, output="dither")
+    got8 = gl8.apply(L).astype(int)
+    want8 = post.dither_to_uint8(colour.tonemap_rgb(L, cov, op, stats)).astype(int)
+    assert np.abs(got8 - want8).max() <= TOL.tonemap_lsb
+    assert (got8 == want8).mean() > 0.99
 
 
 def test_false_colour_shader_equals_twin(ctx):
@@ -56,3 +64,7 @@ def test_false_colour_shader_equals_twin(ctx):
     near = np.min(np.abs(Y[..., None] - edges) / np.maximum(edges, 1e-30), axis=-1) < 1e-6
     bad = np.any(got != want, axis=-1)
     assert not (bad & ~near).any()
+    gl8 = GLColour(ctx, defs, {**u, "u_y_weights": colour.y_weights("rec709")}, output="round")
+    got8 = gl8.apply(L)
+    assert got8.dtype == np.uint8
+    assert not (np.any(got8 != want.astype(np.uint8), axis=-1) & ~near).any()

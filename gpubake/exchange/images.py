@@ -56,6 +56,9 @@ def decode_image(data: bytes, ext: str) -> np.ndarray:
     return np.ascontiguousarray(rgb, dtype=np.float32)
 
 
+PNG_COMPRESSION = 3  # zlib level: 3x faster than 6 for ~10 % larger atlases
+
+
 def write_image(path: str, pixels: np.ndarray) -> None:
     """Write (H, W, C) uint8 or float32 pixels (row 0 = top) atomically (temp name + rename)."""
     import OpenImageIO as oiio
@@ -72,6 +75,8 @@ def write_image(path: str, pixels: np.ndarray) -> None:
     spec = oiio.ImageSpec(w, h, c, fmt)
     if ext.lower() == ".exr":
         spec.attribute("compression", "zip")
+    if ext.lower() == ".png":
+        spec.attribute("png:compressionLevel", PNG_COMPRESSION)
     if c == 4:
         spec.alpha_channel = 3
     try:

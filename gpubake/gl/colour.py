@@ -19,8 +19,21 @@ class GLColour:
     """
 
     def __init__(self, ctx: moderngl.Context, defines: dict[str, object],
-                 uniforms: dict[str, object], lut: np.ndarray | None = None) -> None:
+                 uniforms: dict[str, object], lut: np.ndarray | None = None,
+                 output: str = "float") -> None:
+        """output: "float" (display colour), "dither" (8-bit, ordered dither as
+        gpubake.post.dither_to_uint8) or "round" (8-bit, nearest: false colours)."""
         self.ctx = ctx
+        self.output = output
+        defines = dict(defines)
+        if output in ("dither", "round"):
+            defines["OUTPUT_8BIT"] = True
+        if output == "dither":
+            from ..post import BAYER8
+
+            defines["DITHER"] = True
+            uniforms = {**uniforms, "u_bayer": tuple(
+                float((v + 0.5) / 64.0) for v in BAYER8.reshape(-1))}
         self.prog = program(ctx, "fullscreen.vert", "colour.frag", None, defines)
         for name, value in uniforms.items():
             if name not in self.prog:
@@ -44,12 +57,13 @@ class GLColour:
         if self._size != size:
             self.src = self.ctx.texture(size, 3, dtype="f4")
             self.src.filter = (moderngl.NEAREST, moderngl.NEAREST)
-            self.dst = self.ctx.texture(size, 4, dtype="f4")
+            self.dst = self.ctx.texture(size, 4, dtype="f4" if self.output == "float" else "f1")
             self.fbo = self.ctx.framebuffer([self.dst])
             self._size = size
 
     def apply(self, lum: np.ndarray) -> np.ndarray:
-        """(H, W, 3) float32 L -> (H, W, 3) float32 display colour (sRGB-encoded, [0, 1])."""
+        """(H, W, 3) float32 L -> (H, W, 3) display colour: float32 sRGB-encoded [0, 1]
+        (output "float") or uint8 (outputs "dither" and "round")."""
         h, w = lum.shape[:2]
         self._targets((w, h))
         self.src.write(np.ascontiguousarray(lum, np.float32).tobytes())
@@ -63,5 +77,8 @@ class GLColour:
         self.fbo.viewport = (0, 0, w, h)
         self.ctx.disable(moderngl.DEPTH_TEST)
         self.vao.render(moderngl.TRIANGLES, vertices=3)
-        out = np.frombuffer(self.dst.read(), np.float32).reshape(h, w, 4)
+        if self.output == "float":
+            out = np.frombuffer(self.dst.read(), np.float32).reshape(h, w, 4)
+        else:
+            out = np.frombuffer(self.dst.read(), np.uint8).reshape(h, w, 4)
         return np.ascontiguousarray(out[:, :, :3])
