@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import LayoutError
-from .stages import FaceData, Layout, Scene
+from .stages import FaceData, Layout, Scene, draw_groups
 
 
 @dataclass(frozen=True)
@@ -291,8 +291,9 @@ def make_layout(scene: Scene, opts: LayoutOptions) -> Layout:
     packing = pack_rects(cw, ch, opts.atlas_size, opts.padding)
     xy = local + np.stack([packing.x, packing.y], axis=1)[chart][:, None, :]
     face_page = packing.page[chart].astype(np.int32)
-    # draw order: by (page, material, source triangle, side)
-    order = np.lexsort((side, tri, scene.material[tri], face_page))
+    # draw order: by (page, draw group (variant + texture), material, triangle, side)
+    mat = scene.material[tri]
+    order = np.lexsort((side, tri, mat, draw_groups(scene.materials)[mat], face_page))
     return Layout(
         face_tri=tri[order].astype(np.int32), face_side=side[order],
         face_page=face_page[order], face_xy=xy[order].astype(np.float32),

@@ -81,6 +81,15 @@ class Material:
         return tuple(out)
 
 
+def draw_groups(materials) -> np.ndarray:
+    """(M,) int64 draw group of each material: materials with the same shader variant
+    (features) and texture are baked in one draw call, their parameters read from a
+    material table; the layout sorts faces by it."""
+    keys: dict[tuple, int] = {}
+    return np.array([keys.setdefault((m.features(), -1 if m.texture is None else m.texture),
+                                     len(keys)) for m in materials], np.int64)
+
+
 @dataclass(frozen=True)
 class MeshInfo:
     """One drawn object: a glTF primitive instanced by a node."""
@@ -161,7 +170,7 @@ class Layout:
     chart_density: (C,) float64, texels per metre chosen for each chart.
     page_sizes: (P, 2) int32, (width, height) of each page.
 
-    Faces are sorted by (page, material): the face index is the draw order,
+    Faces are sorted by (page, draw group, material): the face index is the draw order,
     which decides ownership ties identically on the GPU and in the reference.
     """
 

@@ -20,15 +20,10 @@ uniform sampler2D u_tex;
 uniform ivec2 u_wrap;  // GL wrap enums for s and t
 #endif
 flat in int g_face;
+flat in int g_mat;
 
-uniform vec3 u_color;
-uniform float u_kd;
-#ifdef TRANSMISSIVE
-uniform float u_ktd;
-#endif
-#ifdef EMISSIVE
-uniform vec3 u_self_lum;
-#endif
+// material table, one row per material: (color.rgb, kd), (self_luminance.rgb, ktd)
+uniform sampler2D u_mats;
 
 layout(location = 0) out vec4 o_lum;
 layout(location = 1) out int o_face;
@@ -108,17 +103,21 @@ void main() {
     vec2 q = w.x * r0 + w.y * r1 + w.z * r2;
     gl_FragDepth = length(q) * (1.0 / 0.75);
 
-    vec3 e = u_kd * (w.x * g_ep[0] + w.y * g_ep[1] + w.z * g_ep[2]);
-#ifdef TRANSMISSIVE
-    e += u_ktd * (w.x * g_en[0] + w.y * g_en[1] + w.z * g_en[2]);
+    vec4 m0 = texelFetch(u_mats, ivec2(0, g_mat), 0);
+    vec3 e = m0.w * (w.x * g_ep[0] + w.y * g_ep[1] + w.z * g_ep[2]);
+#if defined(TRANSMISSIVE) || defined(EMISSIVE)
+    vec4 m1 = texelFetch(u_mats, ivec2(1, g_mat), 0);
 #endif
-    vec3 col = u_color;
+#ifdef TRANSMISSIVE
+    e += m1.w * (w.x * g_en[0] + w.y * g_en[1] + w.z * g_en[2]);
+#endif
+    vec3 col = m0.rgb;
 #ifdef TEXTURED
     col *= sample_bilinear(w.x * g_uv[0] + w.y * g_uv[1] + w.z * g_uv[2]);
 #endif
     vec3 L = col * e * INV_PI;
 #ifdef EMISSIVE
-    L += col * u_self_lum;
+    L += col * m1.rgb;
 #endif
     o_lum = vec4(L, 1.0);
     o_face = g_face + 1;

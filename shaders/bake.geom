@@ -12,6 +12,7 @@ layout(triangle_strip, max_vertices = 8) out;
 
 in vec2 v_xy[];
 in vec3 v_ep[];
+flat in int v_mat[];
 #ifdef TRANSMISSIVE
 in vec3 v_en[];
 #endif
@@ -33,6 +34,7 @@ flat out vec2 g_uv[3];
 flat out ivec2 g_uvbase;
 #endif
 flat out int g_face;
+flat out int g_mat;
 
 const float COVER_EPS = 1.0 / 256.0;
 
@@ -86,6 +88,7 @@ void main() {
         g_uvbase = v_uvbase[0];
 #endif
         g_face = u_face_base + gl_PrimitiveIDIn;
+        g_mat = v_mat[0];
         gl_Position = vec4(poly[idx] / u_page_size * 2.0 - 1.0, 0.0, 1.0);
         EmitVertex();
     }

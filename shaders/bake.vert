@@ -1,8 +1,10 @@
 // Pass-through: the geometry shader needs the whole triangle.
 in vec2 in_xy;
 in vec3 in_ep;
+in int in_mat;
 out vec2 v_xy;
 out vec3 v_ep;
+flat out int v_mat;
 #ifdef TRANSMISSIVE
 in vec3 in_en;
 out vec3 v_en;
@@ -17,6 +19,7 @@ flat out ivec2 v_uvbase;
 void main() {
     v_xy = in_xy;
     v_ep = in_ep;
+    v_mat = in_mat;
 #ifdef TRANSMISSIVE
     v_en = in_en;
 #endif

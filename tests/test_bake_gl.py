@@ -7,7 +7,15 @@ import pytest
 
 from gpubake import reference
 from gpubake.gl.bake import GLBaker
-from gpubake.stages import CLAMP_TO_EDGE, MIRRORED_REPEAT, REPEAT, FaceData, Material, Texture
+from gpubake.stages import (
+    CLAMP_TO_EDGE,
+    MIRRORED_REPEAT,
+    REPEAT,
+    FaceData,
+    Material,
+    Texture,
+    draw_groups,
+)
 from gpubake.tolerances import TOL
 
 pytestmark = pytest.mark.gl
@@ -193,3 +201,24 @@ def test_analytic_triangle():
             b, c = (px - 2) / 16, (py - 2) / 16
             want = 0.5 * np.array([160 * b, 160 * b + 320 * c, 160 * b])
             np.testing.assert_allclose(page.luminance[j, i], want, rtol=1e-5, atol=1e-4)
+
+
+def test_one_draw_call_per_variant_and_texture(ctx):
+    """Six materials, two variants and one texture: three draw calls, each material's
+    own parameters still applied."""
+    rng = np.random.default_rng(9)
+    xy = reference.random_triangles(rng, 600, 64, 64, kinds=("normal",))
+    mat = np.sort(rng.integers(0, 6, 600)).astype(np.int32)
+    faces = _faces(xy, rng, mat=mat)
+    tex = Texture("t", smooth_texture(rng, 8, 8))
+    mats = [Material("a", kd=0.1), Material("b", kd=0.9, color=(1, 0, 0)),
+            Material("c", kd=0.5, ktd=0.5), Material("d", kd=0.2, ktd=0.1),
+            Material("e", texture=0, kd=0.3), Material("f", texture=0, kd=0.6)]
+    order = np.argsort(draw_groups(mats)[mat], kind="stable")
+    faces = FaceData(*(getattr(faces, k)[order] for k in ("xy", "e_front", "e_back", "uv0",
+                                                           "material")))
+    baker = GLBaker(ctx, mats, [tex])
+    page = baker.bake_page(0, (64, 64), faces)
+    assert baker.draw_calls == 3
+    _assert_close(page, *reference.bake_page(faces.xy, faces.e_front, faces.e_back, faces.uv0,
+                                             faces.material, mats, [tex], 64, 64))

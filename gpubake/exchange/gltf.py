@@ -390,7 +390,6 @@ def load_gltf(path: str | os.PathLike) -> Scene:
     mats, tex_of = _materials(doc)
     default_mat = None
     walked = _walk_nodes(doc)
-    meshes_json = doc.json.get("meshes", [])
 
     pos_l, uv0_l, uv1_l, ep_l, en_l, mat_l, mesh_l = [], [], [], [], [], [], []
     infos: list[MeshInfo] = []

@@ -12,7 +12,7 @@ from collections.abc import Sequence
 import moderngl
 import numpy as np
 
-from ..stages import BakedPage, FaceData, Material, Texture
+from ..stages import BakedPage, FaceData, Material, Texture, draw_groups
 from .programs import program
 
 
@@ -68,10 +68,24 @@ class GLBaker:
     def variant(self, mat: Material) -> dict[str, object]:
         return {f: True for f in mat.features()}
 
+    def _material_table(self) -> moderngl.Texture:
+        """2 x M RGBA32F: (color.rgb, kd) and (self_luminance.rgb, ktd) per material."""
+        if getattr(self, "_mats", None) is None:
+            rows = np.array([[*m.color, m.kd, *m.self_luminance, m.ktd]
+                             for m in self.materials], np.float32).reshape(-1, 2, 4)
+            self._mats = self.ctx.texture((2, len(self.materials)), 4, rows.tobytes(),
+                                          dtype="f4")
+            self._mats.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        return self._mats
+
     def bake_page(self, index: int, size: tuple[int, int], faces: FaceData,
                   first_face: int = 0) -> BakedPage:
-        """Bake one page. ``faces`` must be sorted by material; face ids written
-        to the owner map are ``first_face + i``."""
+        """Bake one page; face ids written to the owner map are ``first_face + i``.
+
+        One draw call per run of faces with the same draw group (shader variant
+        and texture, see :func:`draw_groups`); faces should be sorted by it
+        (the layout does), so that a page takes one draw per variant and texture.
+        """
         ctx = self.ctx
         fbo = self._framebuffer(size)
         fbo.use()
@@ -79,17 +93,20 @@ class GLBaker:
         fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
         ctx.enable_only(moderngl.DEPTH_TEST)
         ctx.depth_func = "<"
-        mats = faces.material
-        if mats.size:
-            bounds = np.flatnonzero(np.diff(mats)) + 1
+        group = draw_groups(self.materials)[faces.material] if faces.material.size else \
+            np.zeros(0, int)
+        if group.size:
+            bounds = np.flatnonzero(np.diff(group)) + 1
             starts = np.concatenate([[0], bounds])
-            ends = np.concatenate([bounds, [mats.size]])
+            ends = np.concatenate([bounds, [group.size]])
         else:
             starts = ends = np.zeros(0, int)
+        mtab = self._material_table()
         for lo, hi in zip(starts, ends):
-            mat = self.materials[int(mats[lo])]
+            mat = self.materials[int(faces.material[lo])]
             defs = self.variant(mat)
             prog = program(ctx, "bake.vert", "bake.frag", "bake.geom", defs)
+            n = hi - lo
             cols = [faces.xy[lo:hi], faces.e_front[lo:hi]]
             names = ["in_xy", "in_ep"]
             fmt = ["2f", "3f"]
@@ -97,7 +114,6 @@ class GLBaker:
                 cols.append(faces.e_back[lo:hi])
                 names.append("in_en")
                 fmt.append("3f")
-            n = hi - lo
             if "TEXTURED" in defs:
                 local, base = texture_pixel_coords(faces.uv0[lo:hi],
                                                    self.textures[mat.texture].size)
@@ -105,18 +121,18 @@ class GLBaker:
                 cols.append(np.repeat(base[:, None, :], 3, axis=1).view(np.float32))
                 names += ["in_uv", "in_uvbase"]
                 fmt += ["2f", "2i"]
+            mat_col = np.repeat(faces.material[lo:hi].astype(np.int32), 3).view(np.float32)
+            cols.append(mat_col)
+            names.append("in_mat")
+            fmt.append("1i")
             data = np.concatenate([c.reshape(n * 3, -1).astype(np.float32, copy=False)
                                    for c in cols], axis=1)
             vbo = ctx.buffer(np.ascontiguousarray(data).tobytes())
             vao = ctx.vertex_array(prog, [(vbo, " ".join(fmt), *names)])
             prog["u_page_size"].value = size
             prog["u_face_base"].value = first_face + int(lo)
-            prog["u_color"].value = tuple(mat.color)
-            prog["u_kd"].value = mat.kd
-            if "TRANSMISSIVE" in defs:
-                prog["u_ktd"].value = mat.ktd
-            if "EMISSIVE" in defs:
-                prog["u_self_lum"].value = tuple(mat.self_luminance)
+            mtab.use(1)
+            prog["u_mats"].value = 1
             if "TEXTURED" in defs:
                 tex = self.textures[mat.texture]
                 self._texture(mat.texture).use(0)
