@@ -445,6 +445,20 @@ def _options_dict(opts: BakeOptions) -> dict:
 
 
 # ---------------------------------------------------------------- --check
+def relative_error(gpu: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """(H, W) relative error of a page: max over channels of |gpu - ref| divided by the
+    reference texel's largest channel, floored at TOL.rel_floor x the page's largest value
+    (float32 keeps 24 bits relative to a texel's magnitude, not to a channel that is 1e-5
+    of the others)."""
+    from .tolerances import TOL
+
+    ref = np.asarray(ref, np.float64)
+    mag = np.abs(ref).max(axis=2)
+    den = np.maximum(mag, TOL.rel_floor * float(mag.max(initial=0.0)))
+    diff = np.abs(np.asarray(gpu, np.float64) - ref).max(axis=2)
+    return np.divide(diff, den, out=np.zeros_like(diff), where=den > 0)
+
+
 class CheckAccumulator:
     """Bakes each page again with the float64 reference and compares."""
 
@@ -478,14 +492,9 @@ class CheckAccumulator:
                                               float(area[mism & covered].max(initial=0.0)))
         both = page.covered & covered
         self.n["owner_differs"] += int((both & (page.owner != owner + first_face)).sum())
-        scale = float(np.abs(L).max(initial=0.0))
-        den = np.maximum(np.abs(L), self.tol.rel_floor * scale)
-        err = np.zeros(L.shape[:2])
-        bb = both & (den.max(axis=2) > 0)
+        err = relative_error(page.luminance, L)
+        bb = both
         if bb.any():
-            e = (np.abs(page.luminance.astype(np.float64) - L) / np.where(den > 0, den, 1)).max(
-                axis=2)
-            err[bb] = e[bb]
             self.rel.append(err[bb])
             j = np.unravel_index(np.argmax(np.where(bb, err, -1)), err.shape)
             if err[j] > self.worst[0]:

@@ -18,9 +18,10 @@ class Tolerances:
     # Maximum relative error: the clamped-point case on slivers and texels
     # where the illuminance varies by orders of magnitude across a triangle.
     rel_max: float = 1e-4
-    # Relative errors are measured against max(|L_ref|, rel_floor * L_scale),
-    # L_scale being the largest |L_ref| of the owning face's page: float32 keeps
-    # 24 bits relative to the largest term of a sum, not to a cancelled result.
+    # Relative errors are max_c |L_gpu - L_ref| / max(max_c L_ref, rel_floor * L_page):
+    # relative to the texel's largest channel (a channel 1e-5 of the others carries
+    # the absolute error of the bilinear weights, not its own 24 bits) and floored
+    # at rel_floor of the page's largest value.
     rel_floor: float = 1e-6
     # Coverage: texels that the GPU and the exact clipping disagree on may
     # only be ties, i.e. exact intersection area below this (texel^2)...

@@ -7,6 +7,7 @@ import pytest
 
 from gpubake import reference
 from gpubake.gl.bake import GLBaker
+from gpubake.pipeline import relative_error
 from gpubake.stages import (
     CLAMP_TO_EDGE,
     MIRRORED_REPEAT,
@@ -57,10 +58,7 @@ def _compare(ctx, faces, materials, textures, size):
 
 
 def _rel(gpu, ref, mask):
-    scale = np.abs(ref).max()
-    den = np.maximum(np.abs(ref), TOL.rel_floor * scale)
-    den = np.where(den > 0, den, 1.0)
-    return (np.abs(gpu.astype(np.float64) - ref) / den).max(axis=2)[mask]
+    return relative_error(gpu, ref)[mask]
 
 
 def _assert_close(page, L, covered, owner, area):

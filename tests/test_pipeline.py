@@ -1,0 +1,168 @@
+"""End to end through the real pipeline on the room scene (a path-traced illuminance
+map): GPU vs reference (--check), HDR pages, report, determinism, a real VRML parser."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gpubake.cli import main
+from gpubake.tolerances import TOL
+
+pytestmark = pytest.mark.gl
+
+FAST = ["--atlas-size", "1024", "--texel-size", "0.05", "-q"]
+
+
+@pytest.fixture(scope="module")
+def room_bake(tmp_path_factory, room_path):
+    out = tmp_path_factory.mktemp("room") / "out"
+    rc = main(["bake", str(room_path), "-o", str(out), "--check", "--hdr",
+               "--format", "vrml,x3d,gltf", *FAST])
+    assert rc == 0
+    return out, json.loads((out / "report.json").read_text())
+
+
+def test_room_gpu_matches_reference(room_bake):
+    _, rep = room_bake
+    c = rep["check"]
+    n = c["covered_texels_reference"]["front"] + c["covered_texels_reference"]["back"]
+    assert n > 1_000_000
+    assert c["covered_texels_reference"]["back"] > 0  # the shades' insides
+    assert c["coverage_mismatch"] <= TOL.coverage_mismatch_fraction * n
+    assert c["coverage_mismatch_max_area"] < TOL.tie_area
+    assert c["rel_error_p999"] <= TOL.rel_p999, c
+    assert c["rel_error_max"] <= TOL.rel_max, c
+
+
+def test_room_report(room_bake):
+    out, rep = room_bake
+    inp = rep["input"]
+    assert (inp["triangles"], inp["meshes"], inp["materials"]) == (9324, 21, 7)
+    for k in ("load", "layout", "bake", "color", "pack", "export", "total"):
+        assert rep["timings_s"][k] >= 0
+    assert "llvmpipe" in rep["renderer"] or rep["renderer"]
+    at = rep["atlases"]
+    assert at["count"] == len(at["files"]) == len(at["hdr_files"])
+    assert 0.3 < at["utilisation_overall"] <= 1
+    dens = rep["layout"]["density_per_material"]
+    assert dens["wall"]["min"] == pytest.approx(20.0)  # 1 / --texel-size
+    # textured charts get at least their texture's density: the floor's 512 px tile
+    # repeats 4 times over 6 m (capped to fit a 1024 page)
+    assert dens["floor"]["min"] > 150
+    assert rep["color"]["mode"] == "tonemap" and rep["color"]["operator"] == "reinhard"
+    for f in rep["outputs"] + at["files"] + at["hdr_files"]:
+        assert (out / f).is_file(), f
+
+
+def test_hdr_pages_hold_linear_luminance(room_bake):
+    import OpenImageIO as oiio
+
+    out, rep = room_bake
+    for png, exr in zip(rep["atlases"]["files"], rep["atlases"]["hdr_files"]):
+        a = oiio.ImageInput.open(str(out / exr))
+        px = a.read_image(0, 0, 0, 4, oiio.FLOAT)
+        a.close()
+        b = oiio.ImageInput.open(str(out / png))
+        spec = b.spec()
+        b.close()
+        assert px.shape[:2] == (spec.height, spec.width)
+        assert np.isfinite(px).all() and (px >= 0).all()
+        cov = px[:, :, 3]
+        assert set(np.unique(cov)) <= {0.0, 1.0} and cov.sum() > 0
+
+
+def test_vrml_parses_in_tovrmlx3d(room_bake):
+    out, rep = room_bake
+    if shutil.which("tovrmlx3d") is None:
+        pytest.skip("tovrmlx3d (Debian view3dscene) not installed")
+    for f in rep["outputs"]:
+        if f.endswith((".wrl", ".x3dv", ".x3d")):
+            r = subprocess.run(["tovrmlx3d", str(out / f)], capture_output=True, text=True,
+                               timeout=120)
+            assert r.stderr.strip() == "", f"{f}: {r.stderr}"
+    wrl = (out / "room.wrl").read_text()
+    for page in rep["atlases"]["files"]:
+        assert f'"{page}"' in wrl
+
+
+def test_rebake_is_byte_identical(room_bake, tmp_path, room_path):
+    out, rep = room_bake
+    out2 = tmp_path / "again"
+    assert main(["bake", str(room_path), "-o", str(out2), "--format", "vrml,x3d,gltf",
+                 *FAST]) == 0
+    for f in rep["atlases"]["files"] + ["room.wrl", "room.x3dv", "room.glb"]:
+        assert (out / f).read_bytes() == (out2 / f).read_bytes(), f
+
+
+def test_false_colour_room(tmp_path, room_path):
+    table = {"quantity": "luminance", "unit": "cd/m2",
+             "bands": [{"min": 0, "max": 10, "color": "#2b83ba"},
+                       {"min": 10, "max": 100, "color": "#abdda4"},
+                       {"min": 100, "max": 1000, "color": "#fdae61"},
+                       {"min": 1000, "max": 100000, "color": "#d7191c"}],
+             "under": "#000000", "over": "#ffffff", "invalid": "#ff00ff"}
+    tpath = tmp_path / "bands.json"
+    tpath.write_text(json.dumps(table))
+    out = tmp_path / "fc"
+    assert main(["bake", str(room_path), "-o", str(out), "--false-color", str(tpath),
+                 "--hdr", *FAST]) == 0
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["color"]["mode"] == "false-color" and (out / "legend.png").is_file()
+    import OpenImageIO as oiio
+
+    allowed = {(0x2B, 0x83, 0xBA), (0xAB, 0xDD, 0xA4), (0xFD, 0xAE, 0x61), (0xD7, 0x19, 0x1C),
+               (0, 0, 0), (255, 255, 255)}
+    for png, exr in zip(rep["atlases"]["files"], rep["atlases"]["hdr_files"]):
+        i = oiio.ImageInput.open(str(out / png))
+        px = i.read_image(0, 0, 0, 3, oiio.UINT8)
+        i.close()
+        j = oiio.ImageInput.open(str(out / exr))
+        cov = j.read_image(0, 0, 0, 4, oiio.FLOAT)[:, :, 3] > 0
+        j.close()
+        colours = {tuple(int(v) for v in c) for c in px[cov].reshape(-1, 3)}
+        assert colours <= allowed, colours - allowed
+
+
+def test_bad_false_colour_table_fails_before_work(tmp_path, room_path, capsys):
+    t = tmp_path / "gap.json"
+    t.write_text(json.dumps({"bands": [{"min": 0, "max": 10, "color": "#000000"},
+                                       {"min": 20, "max": 30, "color": "#ffffff"}]}))
+    out = tmp_path / "o"
+    assert main(["bake", str(room_path), "-o", str(out), "--false-color", str(t), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "gap.json" in err and not out.exists()
+
+
+def test_reference_backend_bakes(tmp_path):
+    """--backend reference runs the whole pipeline without the GPU bake."""
+    from gpubake.synth import MaterialSpec, MeshSpec, SceneSpec, quad_grid, write_scene
+
+    pos, tri = quad_grid(4, 4, (1.0, 1.0))
+    e = np.stack([pos[:, 0] * 100, pos[:, 1] * 100, np.full(len(pos), 50.0)], axis=1)
+    scene = write_scene(tmp_path / "q.glb", SceneSpec(
+        meshes=[MeshSpec(pos, tri, e, name="q")], materials=[MaterialSpec("m")]))
+    out = tmp_path / "o"
+    assert main(["bake", str(scene), "-o", str(out), "--backend", "reference", "-q"]) == 0
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["renderer"].startswith("numpy-reference")
+    assert (out / "q.wrl").is_file() and rep["atlases"]["count"] == 1
+
+
+def test_info_needs_no_gl(room_path):
+    """`gpubake info` runs in a process where moderngl cannot even be imported."""
+    import sys
+
+    code = ("import sys; sys.modules['moderngl'] = None; import gpubake; "
+            "from gpubake.cli import main; sys.exit(main(['info', sys.argv[1]]))")
+    r = subprocess.run([sys.executable, "-c", code, str(room_path)], capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert "9,324 triangles in 21 meshes, 7 materials" in r.stdout
+    for name in ("floor", "wood", "painting", "shade", "panel"):
+        assert name in r.stdout
