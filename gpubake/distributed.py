@@ -1,0 +1,349 @@
+"""Scale-out on Dask distributed: ``gpubake bake --dask ADDR`` and ``batch --dask ADDR``.
+
+* ``bake --dask``: the client loads the scene and makes the layout; the pages
+  are baked on the workers (a sliding window of ``2 x workers`` pages in
+  flight) and gathered back into the ordinary pipeline, which tone-maps,
+  packs and exports locally. The output is byte-identical to a local bake
+  (only report.json's timings and renderer differ).
+* ``batch --dask``: one task per scene. The client ships the scene file and
+  the files it references to a worker, the worker bakes into a temporary
+  folder and returns the files, and the client writes them into the output
+  folder under a temporary name and renames it into place: no shared file
+  system is needed, and outputs are never half-written.
+
+Every worker process keeps one OpenGL context
+(:func:`gpubake.gl.context.get_context`), created and used on one dedicated
+thread (GL contexts are current per thread; Dask may run tasks on any thread
+of its pool). Workers need gpubake installed, Mesa (or a GPU) as for a local
+bake, and ``distributed`` (``pip install 'gpubake[dask]'``).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import json
+import multiprocessing
+import os
+import shutil
+import tempfile
+import threading
+import time
+import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, replace
+from pathlib import Path, PurePosixPath
+from typing import Any
+
+from .errors import GLUnavailableError, GpubakeError, OptionError
+
+# ---------------------------------------------------------------- worker side
+_GL_LOCK = threading.Lock()
+_GL_POOL: cf.ThreadPoolExecutor | None = None
+_BAKERS: dict[str, Any] = {}  # scene token -> GLBaker (the last few scenes)
+_MAX_BAKERS = 2
+
+
+def _gl_pool() -> cf.ThreadPoolExecutor:
+    global _GL_POOL
+    with _GL_LOCK:
+        if _GL_POOL is None:
+            _GL_POOL = cf.ThreadPoolExecutor(max_workers=1, thread_name_prefix="gpubake-gl")
+        return _GL_POOL
+
+
+def in_gl_thread(fn, *args, **kwargs):
+    """Run ``fn`` on this process's one GL thread (where its context is current)."""
+    return _gl_pool().submit(fn, *args, **kwargs).result()
+
+
+def _context(gl_backend: str, device: int | None):
+    from .gl.context import get_context
+
+    ctx = get_context(gl_backend, device)
+    if getattr(ctx, "gc_mode", "auto") is None:
+        ctx.gc_mode = "auto"  # a long-lived worker releases each scene's textures
+    return ctx
+
+
+def _worker_renderer(gl_backend: str, device: int | None) -> str:
+    def probe():
+        from .gl.context import renderer_string
+
+        try:
+            return renderer_string(_context(gl_backend, device))
+        except GpubakeError as exc:
+            return f"error: {exc}"
+
+    return in_gl_thread(probe)
+
+
+@dataclass(frozen=True)
+class _SceneShading:
+    """What a worker needs besides each page's faces (scattered once per scene)."""
+
+    token: str
+    materials: tuple
+    textures: tuple
+
+
+def _page_task(shading: _SceneShading, index: int, size: tuple[int, int], faces,
+               first_face: int, gl_backend: str, device: int | None):
+    def work():
+        from .gl.bake import GLBaker
+
+        baker = _BAKERS.get(shading.token)
+        if baker is None:
+            baker = GLBaker(_context(gl_backend, device), shading.materials, shading.textures)
+            while len(_BAKERS) >= _MAX_BAKERS:
+                _BAKERS.pop(next(iter(_BAKERS)))
+            _BAKERS[shading.token] = baker
+        return baker.bake_page(index, size, faces, first_face)
+
+    return in_gl_thread(work)
+
+
+@contextmanager
+def _allow_children():
+    """Dask workers are daemonic processes by default, and daemonic processes may not
+    start children; the layout's xatlas pool needs one (shut down before it returns)."""
+    proc = multiprocessing.current_process()
+    daemon = proc._config.get("daemon")
+    if daemon:
+        proc._config["daemon"] = False
+    try:
+        yield
+    finally:
+        if daemon:
+            proc._config["daemon"] = daemon
+
+
+def _safe_rel(name: str) -> PurePosixPath:
+    p = PurePosixPath(name)
+    if p.is_absolute() or not p.parts or ".." in p.parts or "\\" in name:
+        raise OptionError(f"refusing file name {name!r}")
+    return p
+
+
+def _scene_task(payload: dict) -> dict:
+    """Bake one scene shipped as bytes; return the output folder's files as bytes."""
+    from .batch import run_bake
+
+    t0 = time.perf_counter()
+    tmp = Path(tempfile.mkdtemp(prefix="gpubake-dask-"))
+    try:
+        src = tmp / "in"
+        for rel, data in payload["files"].items():
+            target = src / _safe_rel(rel)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            target.write_bytes(data)
+        out = tmp / "out"
+        opts = payload["opts"]
+
+        def work():
+            _context(opts.gl_backend, opts.device)
+            with _allow_children():
+                return run_bake(src / _safe_rel(payload["scene"]), out, opts,
+                                extra_report=payload.get("extra_report"))
+
+        try:
+            report = in_gl_thread(work)
+        except Exception as exc:  # noqa: BLE001 - reported per scene
+            msg = str(exc).replace(str(src), payload.get("origin", "."))
+            if isinstance(exc, GpubakeError):
+                return {"error": msg, "exit_code": exc.exit_code,
+                        "wall_s": time.perf_counter() - t0}
+            return {"error": f"internal error: {type(exc).__name__}: {msg}", "exit_code": 1,
+                    "wall_s": time.perf_counter() - t0}
+        files = {p.relative_to(out).as_posix(): p.read_bytes()
+                 for p in sorted(out.rglob("*")) if p.is_file()}
+        return {"report": report, "files": files}
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+# ---------------------------------------------------------------- client side
+def connect(address: str):
+    """A ``distributed.Client`` for ``address`` (clear errors when Dask is missing/down)."""
+    try:
+        from distributed import Client
+    except ImportError:
+        raise OptionError("--dask needs the 'distributed' package: "
+                          "pip install 'gpubake[dask]'") from None
+    try:
+        return Client(address, timeout=30)
+    except (OSError, TimeoutError) as exc:
+        raise OptionError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
+
+
+class DaskPageBaker:
+    """A pipeline ``page_baker`` that bakes the pages on Dask workers.
+
+    ``prepare(scene, layout, opts)`` scatters the materials and textures to the
+    workers and submits the first pages; each call returns page ``index``,
+    keeping ``window`` pages in flight.
+    """
+
+    def __init__(self, client, opts, window: int | None = None) -> None:
+        self.client = client
+        self.opts = opts
+        nworkers = max(len(client.scheduler_info().get("workers", {})), 1)
+        self.window = window or 2 * nworkers
+        self.renderer = f"dask ({nworkers} workers)"
+        self._futures: dict[int, Any] = {}
+        self._scene = None
+        self._layout = None
+        self._shading = None
+        self._next = 0
+
+    def prepare(self, scene, layout, opts=None) -> None:
+        if self._layout is layout:
+            return  # already prepared (idempotent)
+        self._scene, self._layout = scene, layout
+        info = self.client.run(_worker_renderer, self.opts.gl_backend, self.opts.device)
+        bad = {w: r for w, r in info.items() if r.startswith("error:")}
+        if bad or not info:
+            raise GLUnavailableError("Dask workers have no OpenGL context: " + "; ".join(
+                f"{w}: {r}" for w, r in bad.items()) if bad else "no Dask workers")
+        self.renderer = (f"dask ({len(info)} workers): "
+                         + "; ".join(sorted(set(info.values()))))
+        shading = _SceneShading(uuid.uuid4().hex, scene.materials, scene.textures)
+        self._shading = self.client.scatter(shading, broadcast=True, hash=False)
+        self._next = 0
+        self._fill(0)
+
+    def _submit(self, p: int) -> None:
+        from .layout import face_data, page_faces
+
+        layout = self._layout
+        sl = page_faces(layout, p)
+        faces = face_data(self._scene, layout, sl)
+        size = tuple(int(v) for v in layout.page_sizes[p])
+        self._futures[p] = self.client.submit(
+            _page_task, self._shading, p, size, faces, sl.start, self.opts.gl_backend,
+            self.opts.device, key=f"gpubake-page-{uuid.uuid4().hex}", pure=False, priority=-p)
+
+    def _fill(self, p: int) -> None:
+        n = self._layout.page_count
+        self._next = max(self._next, p)
+        while self._next < n and len(self._futures) < self.window:
+            if self._next not in self._futures:
+                self._submit(self._next)
+            self._next += 1
+
+    def __call__(self, index: int, size, faces, first_face: int):
+        if self._layout is None:
+            raise RuntimeError("DaskPageBaker.prepare(scene, layout) was not called")
+        if index not in self._futures:
+            self._submit(index)
+        fut = self._futures.pop(index)
+        self._fill(index + 1)
+        page = fut.result()
+        fut.release()
+        return page
+
+    def close(self) -> None:
+        for f in self._futures.values():
+            f.cancel()
+        self._futures.clear()
+
+
+def bake_distributed(scene_path, outdir, opts, address: str,
+                     extra_report: dict | None = None, client=None) -> dict:
+    """Bake one scene with its pages baked on the Dask cluster at ``address``."""
+    from .batch import run_bake
+
+    own = client is None
+    client = client or connect(address)
+    try:
+        baker = DaskPageBaker(client, opts)
+        try:
+            return run_bake(scene_path, outdir, opts, extra_report=extra_report,
+                            page_baker=baker)
+        finally:
+            baker.close()
+    finally:
+        if own:
+            client.close()
+
+
+def _payload(item: dict) -> dict:
+    scene = Path(item["scene"])
+    base = scene.parent.resolve()
+    files = {}
+    for f in item["input_files"]:
+        p = base / f["file"]
+        if p.is_file():
+            files[f["file"]] = p.read_bytes()
+    from .batch import batch_extra_report
+
+    return {"scene": os.path.relpath(scene.resolve(), base).replace(os.sep, "/"),
+            "files": files, "opts": replace(item["opts"], quiet=True),
+            "extra_report": batch_extra_report(item), "origin": str(scene.parent)}
+
+
+def _write_output(item: dict, result: dict) -> None:
+    from .pipeline import _commit_dir, _stage_dir
+
+    outdir = Path(item["output"])
+    stage = _stage_dir(outdir)
+    try:
+        for rel, data in result["files"].items():
+            target = stage / _safe_rel(rel)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            if rel == "report.json":
+                report = json.loads(data)
+                report.setdefault("input", {})["file"] = item["scene"]
+                result["report"] = report
+                data = json.dumps(report, indent=2).encode()
+            target.write_bytes(data)
+        _commit_dir(stage, outdir)
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+
+
+def bake_batch_dask(address: str, items: list[dict], indices: list[int],
+                    client=None) -> Iterator[tuple[int, dict]]:
+    """Bake planned batch items on the cluster; yields (index, {"report"} | {"error"})."""
+    from distributed import as_completed
+
+    if not items:
+        return
+    own = client is None
+    client = client or connect(address)
+    try:
+        nworkers = max(len(client.scheduler_info().get("workers", {})), 1)
+        pending = list(zip(indices, items))
+        futs: dict[Any, tuple[int, dict]] = {}
+        ac = as_completed()
+
+        def submit_next() -> None:
+            i, item = pending.pop(0)
+            fut = client.submit(_scene_task, _payload(item), pure=False,
+                                key=f"gpubake-scene-{uuid.uuid4().hex}")
+            futs[fut] = (i, item)
+            ac.add(fut)
+
+        while pending and len(futs) < 2 * nworkers:
+            submit_next()
+        for fut in ac:
+            i, item = futs.pop(fut)
+            try:
+                result = fut.result()
+                if "files" in result:
+                    _write_output(item, result)
+                    result = {"report": result["report"]}
+            except Exception as exc:  # noqa: BLE001 - one bad scene fails only itself
+                code = exc.exit_code if isinstance(exc, GpubakeError) else 1
+                result = {"error": f"{type(exc).__name__}: {exc}", "exit_code": code}
+            fut.release()
+            if pending:
+                submit_next()
+            yield i, result
+    finally:
+        if own:
+            client.close()
+
+
+__all__ = ["DaskPageBaker", "bake_batch_dask", "bake_distributed", "connect", "in_gl_thread"]

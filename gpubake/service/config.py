@@ -1,0 +1,132 @@
+"""Service configuration: paths, limits, the bearer token."""
+
+from __future__ import annotations
+
+import ipaddress
+import os
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from ..errors import GpubakeError, OptionError
+
+MIN_TOKEN_LENGTH = 16
+
+
+class LimitError(GpubakeError):
+    """A job exceeds one of the service's limits (triangles, pages, atlas size, time)."""
+
+    exit_code = 2
+
+
+@dataclass(frozen=True)
+class ServiceConfig:
+    data_dir: Path
+    input_root: Path | None = None
+    token: str | None = None
+    workers: int = 1
+    max_upload_bytes: int = 256 << 20
+    max_triangles: int = 5_000_000
+    max_pages: int = 64
+    max_atlas_size: int = 8192
+    job_timeout_s: float = 3600.0
+    max_active_jobs: int = 1000  # queued + running; more submissions get 429
+    max_attempts: int = 2  # a job whose worker process dies is retried once
+    gl_backend: str = "auto"
+    device: int | None = None
+    poll_s: float = 0.2  # how often idle workers look for a job
+    defaults: dict[str, Any] = field(default_factory=dict)  # service-wide option overrides
+
+    @property
+    def db_path(self) -> Path:
+        return self.data_dir / "jobs.sqlite"
+
+    @property
+    def jobs_dir(self) -> Path:
+        return self.data_dir / "jobs"
+
+    def job_dir(self, job_id: str) -> Path:
+        return self.jobs_dir / job_id
+
+    @classmethod
+    def from_args(cls, a) -> ServiceConfig:
+        token = read_token(a.token_file)
+        if token is None and not a.insecure_local:
+            raise OptionError(
+                "refusing to start without a bearer token: set GPUBAKE_TOKEN or pass "
+                "--token-file FILE (or --insecure-local for a loopback-only test service)")
+        if token is None and not is_loopback(a.host):
+            raise OptionError(f"--insecure-local binds to loopback only, not {a.host!r}")
+        if a.workers < 1:
+            raise OptionError(f"--workers must be >= 1, got {a.workers}")
+        for name in ("max_upload_mb", "max_triangles", "max_pages", "max_atlas_size",
+                     "job_timeout"):
+            if not getattr(a, name) > 0:
+                raise OptionError(f"--{name.replace('_', '-')} must be > 0")
+        root = None
+        if a.input_root:
+            root = Path(a.input_root).resolve()
+            if not root.is_dir():
+                raise OptionError(f"--input-root {a.input_root}: no such folder")
+        return cls(data_dir=Path(a.data_dir).resolve(), input_root=root, token=token,
+                   workers=a.workers, max_upload_bytes=int(a.max_upload_mb * (1 << 20)),
+                   max_triangles=a.max_triangles, max_pages=a.max_pages,
+                   max_atlas_size=a.max_atlas_size, job_timeout_s=a.job_timeout,
+                   gl_backend=a.gl_backend, device=a.device)
+
+    def to_dict(self) -> dict:
+        d = dict(self.__dict__)
+        d["data_dir"] = str(self.data_dir)
+        d["input_root"] = str(self.input_root) if self.input_root else None
+        d["token"] = None  # workers do not need it
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> ServiceConfig:
+        known = {f.name for f in fields(cls)}
+        d = {k: v for k, v in d.items() if k in known}
+        d["data_dir"] = Path(d["data_dir"])
+        d["input_root"] = Path(d["input_root"]) if d.get("input_root") else None
+        return cls(**d)
+
+
+def read_token(token_file: str | None) -> str | None:
+    """The token from ``token_file`` or $GPUBAKE_TOKEN; None when neither is set."""
+    if token_file:
+        try:
+            token = Path(token_file).read_text().strip()
+        except OSError as exc:
+            raise OptionError(f"--token-file {token_file}: {exc.strerror or exc}") from None
+        if not token:
+            raise OptionError(f"--token-file {token_file} is empty")
+    else:
+        token = os.environ.get("GPUBAKE_TOKEN", "").strip() or None
+    if token is not None and len(token) < MIN_TOKEN_LENGTH:
+        raise OptionError(f"the bearer token is too short ({len(token)} characters; use at "
+                          f"least {MIN_TOKEN_LENGTH}, e.g. `openssl rand -hex 32`)")
+    return token
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+def job_options(cfg: ServiceConfig, overrides: dict | None):
+    """BakeOptions of a job: the defaults, the service's, the job's; limits checked."""
+    from ..batch import apply_overrides
+    from ..pipeline import BakeOptions
+
+    base = BakeOptions(gl_backend=cfg.gl_backend, device=cfg.device, quiet=True)
+    opts = apply_overrides(apply_overrides(base, cfg.defaults), overrides or {})
+    if getattr(opts, "false_color", None) not in (None, "generated"):
+        raise LimitError("false_color: tables from files are not accepted here; use "
+                         "\"generated\" with fc_max, fc_steps, fc_log, fc_palette")
+    if opts.layout.atlas_size > cfg.max_atlas_size:
+        raise LimitError(f"atlas_size {opts.layout.atlas_size} is over this service's limit "
+                         f"of {cfg.max_atlas_size}")
+    return opts
