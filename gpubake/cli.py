@@ -64,6 +64,9 @@ def _add_bake_options(p: argparse.ArgumentParser) -> None:
                     help="generated scale: continuous colours instead of steps")
     fc.add_argument("--fc-contours", action="store_true",
                     help="draw band-edge contour lines (black, one texel wide per side)")
+    p.add_argument("--max-error", type=float, default=0.5, metavar="LSB",
+                   help="minimisation: largest error a chart may get from a lower density, in "
+                        "8-bit steps of the output (default 0.5); 0 disables minimisation")
     p.add_argument("--hdr", action="store_true",
                    help="also write atlas_NNN.exr (linear L, float32 RGB + coverage alpha)")
     p.add_argument("--backend", choices=["gl", "reference"], default="gl",
@@ -81,10 +84,13 @@ def _add_bake_options(p: argparse.ArgumentParser) -> None:
 
 def _bake_options(a: argparse.Namespace):
     from .layout import LayoutOptions
+    from .minimise import MinimiseOptions
     from .pipeline import BakeOptions
 
     if a.padding < 0:
         raise OptionError(f"--padding must be >= 0, got {a.padding}")
+    if not a.max_error >= 0:
+        raise OptionError(f"--max-error must be >= 0, got {a.max_error}")
     return BakeOptions(
         layout=LayoutOptions(atlas_size=a.atlas_size, texel_size=a.texel_size,
                              padding=a.padding, texture_density=not a.no_texture_density),
@@ -93,7 +99,8 @@ def _bake_options(a: argparse.Namespace):
         false_color=a.false_color or ("generated" if a.fc_max is not None else None),
         fc_max=a.fc_max, fc_steps=a.fc_steps, fc_log=a.fc_log, fc_palette=a.fc_palette,
         fc_smooth=a.fc_smooth, fc_contours=a.fc_contours, check=a.check, gzip=a.gzip,
-        collision=not a.no_collision, quiet=a.quiet)
+        collision=not a.no_collision, quiet=a.quiet,
+        minimise=MinimiseOptions(max_error=a.max_error))
 
 
 def _print_summary(report: dict, out: Path) -> None:

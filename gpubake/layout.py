@@ -197,15 +197,40 @@ def _uv1_charts(uv1: np.ndarray, pos: np.ndarray, density: float) -> tuple[np.nd
     return uv1 * scale[lab][:, None, None], lab
 
 
-def make_layout(scene: Scene, opts: LayoutOptions) -> Layout:
-    """Build faces and charts and pack them into pages of ``opts.atlas_size``."""
+@dataclass(frozen=True)
+class Charts:
+    """Faces grouped into charts at their full density, before packing.
+
+    tri, side: (F,) source triangle and side of each face; chart: (F,) int64;
+    local: (F, 3, 2) float64 texel coordinates of each face inside its chart's
+    box (origin at the box corner, full density); ext: (C, 2) float64 box size;
+    density: (C,) texels per metre (already capped so a chart fits a page);
+    textured: (C,) bool.
+    """
+
+    tri: np.ndarray
+    side: np.ndarray
+    chart: np.ndarray
+    local: np.ndarray
+    ext: np.ndarray
+    density: np.ndarray
+    textured: np.ndarray
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def count(self) -> int:
+        return int(self.ext.shape[0])
+
+
+def make_charts(scene: Scene, opts: LayoutOptions) -> Charts:
+    """Faces and charts (xatlas per object, or TEXCOORD_1 islands) at full density."""
     warnings: list[str] = []
     a3 = _tri_area3(scene.positions)
     dens_t = triangle_density(scene, opts)
     from .pack import max_content_size
 
     limit = max_content_size(opts.atlas_size, opts.padding)
-    if limit < 1:
+    if limit < 4:
         raise LayoutError(f"--atlas-size {opts.atlas_size} leaves no room for --padding "
                           f"{opts.padding}")
 
@@ -240,6 +265,8 @@ def make_layout(scene: Scene, opts: LayoutOptions) -> Layout:
             chart_l.append(lab + nchart)
             dens_l.append(np.full(lab.max() + 1, density))
             nchart += lab.max() + 1
+    if not tri_l:
+        raise LayoutError(f"{scene.path}: no triangle has a non-zero area")
     tri = np.concatenate(tri_l)
     uv = np.concatenate(uv_l)
     chart = np.concatenate(chart_l)
@@ -264,7 +291,7 @@ def make_layout(scene: Scene, opts: LayoutOptions) -> Layout:
         side = np.concatenate([side, np.ones(int(back.sum()), np.int8)])
         nchart += bc.size
 
-    # chart rectangles; clamp charts that would exceed a page
+    # chart boxes; clamp charts that would exceed a page
     cmin = np.full((nchart, 2), np.inf)
     cmax = np.full((nchart, 2), -np.inf)
     flat_c = np.repeat(chart, 3)
@@ -276,31 +303,115 @@ def make_layout(scene: Scene, opts: LayoutOptions) -> Layout:
     scale = np.ones(nchart)
     if over.any():
         scale[over] = (limit - 1) / big[over]
+        first_face = np.full(nchart, -1)
+        first_face[chart[::-1]] = np.arange(chart.size)[::-1]
         for c in np.nonzero(over)[0][:20]:
             warnings.append(
-                f"chart {c} of {scene.meshes[scene.mesh[tri[chart == c][0]]].name!r} needs "
+                f"chart {c} of {scene.meshes[scene.mesh[tri[first_face[c]]]].name!r} needs "
                 f"{big[c]:.0f} texels > page {limit}: density capped from "
                 f"{chart_density[c]:.1f} to {chart_density[c] * scale[c]:.1f} texels/m")
+        if over.sum() > 20:
+            warnings.append(f"... and {int(over.sum()) - 20} more charts capped")
         chart_density = chart_density * scale
     local = (uv - cmin[chart][:, None, :]) * scale[chart][:, None, None]
-    ext = ext * scale[:, None]
+    tex_mat = np.array([m.textured for m in scene.materials], bool)
+    textured = np.zeros(nchart, bool)
+    textured[chart] = tex_mat[scene.material[tri]]
+    return Charts(tri=tri, side=side, chart=chart, local=local, ext=ext * scale[:, None],
+                  density=chart_density, textured=textured, warnings=tuple(warnings))
+
+
+def _chart_keys(scene: Scene, charts: Charts, cw: np.ndarray, ch: np.ndarray,
+                local: np.ndarray) -> np.ndarray:
+    """(C,) int: charts with byte-identical bake inputs (same box, same face positions
+    in it, same illuminance, texture coordinates and material) share a key."""
+    import hashlib
+
+    rev = np.where(charts.side[:, None].astype(bool), np.array([0, 2, 1]), np.array([0, 1, 2]))
+    rows = charts.tri[:, None]
+    ep = scene.e_pos[rows, rev]
+    en = scene.e_neg[rows, rev]
+    front = np.where(charts.side[:, None, None].astype(bool), en, ep)
+    backe = np.where(charts.side[:, None, None].astype(bool), ep, en)
+    uv0 = scene.uv0[rows, rev]
+    uv0 = uv0 - np.floor(uv0.min(axis=1, keepdims=True))
+    rec = np.concatenate([local.reshape(-1, 6).astype(np.float32).view(np.uint32),
+                          front.reshape(-1, 9).view(np.uint32),
+                          backe.reshape(-1, 9).view(np.uint32),
+                          uv0.reshape(-1, 6).astype(np.float32).view(np.uint32),
+                          scene.material[charts.tri][:, None].astype(np.uint32)], axis=1)
+    order = np.argsort(charts.chart, kind="stable")
+    bounds = np.searchsorted(charts.chart[order], np.arange(charts.count + 1))
+    keys: dict[bytes, int] = {}
+    out = np.empty(charts.count, np.int64)
+    recs = rec[order]
+    for c in range(charts.count):
+        h = hashlib.blake2b(recs[bounds[c]:bounds[c + 1]].tobytes(), digest_size=16)
+        h.update(np.array([cw[c], ch[c]], np.int64).tobytes())
+        out[c] = keys.setdefault(h.digest(), c)
+    return out
+
+
+def pack_charts(scene: Scene, charts: Charts, opts: LayoutOptions,
+                scale: np.ndarray | None = None, constant: np.ndarray | None = None,
+                dedupe: bool = True) -> Layout:
+    """Pack charts into pages of ``opts.atlas_size``.
+
+    scale: (C,) density factor per chart (<= 1; minimisation lowers smooth charts);
+    constant: (C,) bool, charts whose output is constant: baked into a 4 x 4 block
+    (the faces fill its inner 2 x 2 texels, so a viewer's bilinear lookups and mip
+    levels only ever see that chart's colour). dedupe: charts with identical bake
+    inputs are packed and baked once and share their texels.
+    """
+    n = charts.count
+    scale = np.ones(n) if scale is None else np.asarray(scale, np.float64)
+    constant = np.zeros(n, bool) if constant is None else np.asarray(constant, bool)
+    ext = charts.ext * scale[:, None]
+    local = charts.local * scale[charts.chart][:, None, None]
     cw = np.maximum(1, np.ceil(ext[:, 0])).astype(np.int64)
     ch = np.maximum(1, np.ceil(ext[:, 1])).astype(np.int64)
+    if constant.any():
+        fc = constant[charts.chart]
+        big = np.maximum(charts.ext.max(axis=1), 1e-30)
+        local[fc] = 1.0 + charts.local[fc] * (2.0 / big[charts.chart[fc]])[:, None, None]
+        cw[constant] = 4
+        ch[constant] = 4
+    rep = _chart_keys(scene, charts, cw, ch, local) if dedupe else np.arange(n)
+    is_rep = rep == np.arange(n)
     from .pack import pack_rects
 
-    packing = pack_rects(cw, ch, opts.atlas_size, opts.padding)
-    xy = local + np.stack([packing.x, packing.y], axis=1)[chart][:, None, :]
-    face_page = packing.page[chart].astype(np.int32)
-    # draw order: by (page, draw group (variant + texture), material, triangle, side)
+    reps = np.nonzero(is_rep)[0]
+    packing = pack_rects(cw[reps], ch[reps], opts.atlas_size, opts.padding)
+    slot = np.zeros(n, np.int64)
+    slot[reps] = np.arange(reps.size)
+    s = slot[rep]
+    cx, cy, cpage = packing.x[s], packing.y[s], packing.page[s].astype(np.int32)
+    chart = charts.chart
+    xy = local + np.stack([cx, cy], axis=1)[chart][:, None, :]
+    face_page = cpage[chart]
+    baked = is_rep[chart]
+    side, tri = charts.side, charts.tri
+    density = charts.density * scale
+    if constant.any():
+        density[constant] = charts.density[constant] * 2.0 / np.maximum(
+            charts.ext[constant].max(axis=1), 1e-30)
+    # draw order: by (page, baked first, draw group (variant + texture), material,
+    # triangle, side); duplicates of a deduplicated chart follow and are not drawn
     mat = scene.material[tri]
-    order = np.lexsort((side, tri, mat, draw_groups(scene.materials)[mat], face_page))
+    order = np.lexsort((side, tri, mat, draw_groups(scene.materials)[mat], ~baked, face_page))
     return Layout(
         face_tri=tri[order].astype(np.int32), face_side=side[order],
         face_page=face_page[order], face_xy=xy[order].astype(np.float32),
-        face_chart=chart[order].astype(np.int32), chart_page=packing.page.astype(np.int32),
-        chart_rect=np.stack([packing.x, packing.y, cw, ch], axis=1).astype(np.int32),
-        chart_density=chart_density, page_sizes=np.asarray(packing.page_sizes, np.int32),
-        padding=opts.padding, warnings=tuple(warnings))
+        face_chart=chart[order].astype(np.int32), chart_page=cpage,
+        chart_rect=np.stack([cx, cy, cw, ch], axis=1).astype(np.int32),
+        chart_density=density, page_sizes=np.asarray(packing.page_sizes, np.int32),
+        padding=opts.padding, warnings=charts.warnings, face_baked=baked[order],
+        chart_scale=scale, chart_constant=constant, chart_rep=rep.astype(np.int32))
+
+
+def make_layout(scene: Scene, opts: LayoutOptions) -> Layout:
+    """Charts at full density packed into pages of ``opts.atlas_size``."""
+    return pack_charts(scene, make_charts(scene, opts), opts)
 
 
 def uv0_offset(uv0: np.ndarray, wrap_s: np.ndarray, wrap_t: np.ndarray) -> np.ndarray:
@@ -342,8 +453,10 @@ def face_data(scene: Scene, layout: Layout, faces: np.ndarray | slice = slice(No
 
 
 def page_faces(layout: Layout, page: int) -> slice:
-    """Faces are sorted by page: the contiguous slice of ``page``'s faces."""
-    lo, hi = np.searchsorted(layout.face_page, [page, page + 1])
+    """The contiguous slice of the faces baked on ``page`` (faces are sorted by page,
+    baked faces first; duplicates of deduplicated charts are not drawn)."""
+    key = layout.face_page.astype(np.int64) * 2 + (~layout.face_baked)
+    lo, hi = np.searchsorted(key, [2 * page, 2 * page + 1])
     return slice(int(lo), int(hi))
 
 

@@ -20,7 +20,8 @@ import numpy as np
 from . import __version__
 from .exchange.gltf import load_gltf
 from .exchange.images import write_image
-from .layout import LayoutOptions, face_data, make_layout, page_faces
+from .layout import LayoutOptions, face_data, make_charts, pack_charts, page_faces
+from .minimise import MinimiseOptions
 from .stages import BakedPage, ExportMesh, Layout, Scene
 from .summary import scene_summary
 
@@ -47,6 +48,7 @@ class BakeOptions:
     gzip: bool = False
     collision: bool = True
     quiet: bool = False
+    minimise: MinimiseOptions = field(default_factory=MinimiseOptions)
 
 
 class Progress:
@@ -171,6 +173,16 @@ class Colourer:
             disp[m] = 0.0
         return post.quantize_uint8(disp)  # exact band colours: no dither
 
+    def display(self, lum: np.ndarray) -> np.ndarray:
+        """Display values of L in 8-bit steps (floats, before dither): the NumPy twin."""
+        from . import colour, falsecolor
+
+        if self.table is None:
+            return colour.tonemap_rgb(lum, None, self.opts.tonemap, self.stats,
+                                      self.params).astype(np.float64) * 255.0
+        y = colour.luminance(np.asarray(lum, np.float64), self.opts.primaries)
+        return falsecolor.false_color(y, None, self.table).astype(np.float64) * 255.0
+
     def describe(self) -> dict:
         if self.table is None:
             return {"mode": "tonemap", "operator": self.opts.tonemap,
@@ -264,15 +276,16 @@ def bake(scene_path: str | os.PathLike, outdir: str | os.PathLike,
     timings["load"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    layout = make_layout(scene, opts.layout)
+    charts = make_charts(scene, opts.layout)
+    layout = pack_charts(scene, charts, opts.layout)
     timings["layout"] = time.perf_counter() - t
 
     outdir = Path(outdir)
     stem = Path(scene_path).stem
     stage = _stage_dir(outdir)
     try:
-        report = _bake_into(scene, layout, stage, stem, opts, progress, timings, page_baker,
-                            table)
+        report = _bake_into(scene, charts, layout, stage, stem, opts, progress, timings,
+                            page_baker, table)
         report.update(extra_report or {})
         report["timings_s"]["total"] = time.perf_counter() - t_all
         (stage / "report.json").write_text(json.dumps(report, indent=2, default=_json_default))
@@ -293,7 +306,28 @@ def _json_default(o):
     raise TypeError(type(o))
 
 
-def _bake_into(scene, layout, stage, stem, opts, progress, timings, page_baker=None,
+def _bake_pages(scene, layout, bake_page, folder: Path, progress, check=None,
+                stats_acc=None) -> list[int]:
+    """Bake every page of ``layout`` into ``folder`` (float pages spilled to disk);
+    returns the covered-texel count of each page."""
+    folder.mkdir(exist_ok=True)
+    cover = []
+    for p in range(layout.page_count):
+        sl = page_faces(layout, p)
+        faces = face_data(scene, layout, sl)
+        size = tuple(int(v) for v in layout.page_sizes[p])
+        page = bake_page(p, size, faces, sl.start)
+        if stats_acc is not None:
+            stats_acc.add(page.luminance, page.covered, texel_weights(layout, page.owner))
+        cover.append(int(page.covered.sum()))
+        _spill_page(folder, p, page)
+        if check is not None:
+            check.add(p, size, faces, sl.start, page)
+        progress("bake", p + 1, layout.page_count)
+    return cover
+
+
+def _bake_into(scene, charts, layout, stage, stem, opts, progress, timings, page_baker=None,
                table=None) -> dict:
     from . import colour, post
 
@@ -301,51 +335,56 @@ def _bake_into(scene, layout, stage, stem, opts, progress, timings, page_baker=N
         bake_page, renderer = page_baker, getattr(page_baker, "renderer", "external")
     else:
         bake_page, renderer = make_baker(scene, opts)
-    npages = layout.page_count
-    spill = stage / ".float"
-    spill.mkdir()
+    full_dir = stage / ".float-full"
 
-    # pass 1: bake each page, spill the float page, accumulate scene statistics
+    # pass 1: bake every page at full density, accumulate scene statistics
     t = time.perf_counter()
     stats_acc = colour.StatsAccumulator(opts.primaries)
-    covered_total = 0
-    check = CheckAccumulator(scene, layout) if opts.check else None
-    page_cover = []
-    for p in range(npages):
-        sl = page_faces(layout, p)
-        faces = face_data(scene, layout, sl)
-        size = tuple(int(v) for v in layout.page_sizes[p])
-        page = bake_page(p, size, faces, sl.start)
-        w = texel_weights(layout, page.owner)
-        stats_acc.add(page.luminance, page.covered, w)
-        covered_total += int(page.covered.sum())
-        page_cover.append(int(page.covered.sum()))
-        _spill_page(spill, p, page)
-        if check is not None:
-            check.add(p, size, faces, sl.start, page)
-        progress("bake", p + 1, npages)
+    minimising = opts.minimise.max_error > 0
+    check = None if minimising or not opts.check else CheckAccumulator(scene, layout)
+    page_cover = _bake_pages(scene, layout, bake_page, full_dir, progress, check, stats_acc)
     timings["bake"] = time.perf_counter() - t
 
     # statistics, pass 2: the log histogram between the limits pass 1 found
     t = time.perf_counter()
-    for p in range(npages):
-        lum, owner = _unspill_page(spill, p)
+    for p in range(layout.page_count):
+        lum, owner = _unspill_page(full_dir, p)
         stats_acc.add_histogram(lum, owner >= 0, texel_weights(layout, owner))
     stats = stats_acc.result()
-    t_stats = time.perf_counter() - t
+    colourer = Colourer(opts, stats, table)
+    timings["color"] = time.perf_counter() - t
+
+    # minimisation: constant charts to 4x4 blocks, smooth ones to lower densities
+    final, final_dir, mini = layout, full_dir, None
+    if minimising:
+        t = time.perf_counter()
+        final, final_dir, page_cover, mini = _minimise(
+            scene, charts, layout, full_dir, stage, colourer, bake_page, opts, progress)
+        if opts.check:
+            check = CheckAccumulator(scene, final)
+            for p in range(final.page_count):
+                sl = page_faces(final, p)
+                lum, owner = _unspill_page(final_dir, p)
+                check.add(p, tuple(int(v) for v in final.page_sizes[p]),
+                          face_data(scene, final, sl), sl.start,
+                          BakedPage(p, lum, owner >= 0, owner))
+        timings["minimise"] = time.perf_counter() - t
+    shutil.rmtree(full_dir if final_dir != full_dir else stage / ".none", ignore_errors=True)
+    layout = final
+    npages = layout.page_count
+    covered_total = sum(page_cover)
 
     # pass 2: gutter (in float), tone map, 8-bit, write pages
     t = time.perf_counter()
     files = []
     hdr_files = []
-    colourer = Colourer(opts, stats, table)
     if table is not None:
         from .falsecolor import write_legend
 
         write_legend(stage / "legend.png", table)
     t_pack = 0.0
     for p in range(npages):
-        lum, owner = _unspill_page(spill, p)
+        lum, owner = _unspill_page(final_dir, p)
         covered = owner >= 0
         tp = time.perf_counter()
         chart_id = np.where(covered, layout.face_chart[np.maximum(owner, 0)], -1)
@@ -360,10 +399,9 @@ def _bake_into(scene, layout, stage, stem, opts, progress, timings, page_baker=N
             rgba = np.concatenate([filled, covered[:, :, None].astype(np.float32)], axis=2)
             write_image(str(stage / hname), rgba.astype(np.float32))
             hdr_files.append(hname)
-        (spill / f"{p}.npy").unlink()
         progress("color", p + 1, npages)
-    spill.rmdir()
-    timings["color"] = time.perf_counter() - t - t_pack + t_stats
+    shutil.rmtree(final_dir)
+    timings["color"] += time.perf_counter() - t - t_pack
     timings["pack"] = t_pack
 
     t = time.perf_counter()
@@ -397,6 +435,7 @@ def _bake_into(scene, layout, stage, stem, opts, progress, timings, page_baker=N
             "warnings": list(layout.warnings),
         },
         "color": colourer.describe(),
+        "minimisation": mini,
         "outputs": exported,
         "timings_s": timings,
         "options": _options_dict(opts),
@@ -404,6 +443,60 @@ def _bake_into(scene, layout, stage, stem, opts, progress, timings, page_baker=N
     if check is not None:
         report["check"] = check.result()
     return report
+
+
+def _minimise(scene, charts, full, full_dir, stage, colourer, bake_page, opts, progress):
+    """Choose chart densities from the full bake, bake the minimised layout, verify it
+    against the full bake and give charts that miss the bound their density back."""
+    from . import minimise
+
+    def full_pages(p):
+        return _unspill_page(full_dir, p)
+
+    display = colourer.display
+    dec = minimise.decide(full, charts, full_pages, display, opts.minimise,
+                          smooth=colourer.table is None)
+    full_texels = int(full.chart_rect[full.chart_rep == np.arange(charts.count), 2:].prod(1).sum())
+    info = {"max_error_lsb": opts.minimise.max_error, "constant_charts": 0, "scaled_charts": 0,
+            "texels_full": full_texels, "texels_final": full_texels, "texels_saved": 0,
+            "rebaked_charts": 0, "verified_max_error_lsb": 0.0,
+            "deduplicated_charts": int((full.chart_rep != np.arange(charts.count)).sum()),
+            "pages_full": full.page_count}
+    reps = full.chart_rep == np.arange(charts.count)
+    ext = np.maximum(1, np.ceil(charts.ext * dec.scale[:, None])).prod(axis=1)
+    predicted = int(np.where(dec.constant, 16, ext)[reps].sum())
+    info["texels_predicted"] = predicted
+    if full_texels - predicted < opts.minimise.min_saving * full_texels:
+        # not worth a second bake: keep the full-density pages
+        info["pages_final"] = full.page_count
+        info["skipped"] = (f"predicted saving {full_texels - predicted} texels < "
+                           f"{opts.minimise.min_saving:.0%} of {full_texels}")
+        cover = [int((_unspill_page(full_dir, p)[1] >= 0).sum()) for p in range(full.page_count)]
+        return full, full_dir, cover, info
+    scale, constant = dec.scale.copy(), dec.constant.copy()
+    for attempt in range(3):
+        final = pack_charts(scene, charts, opts.layout, scale, constant)
+        final_dir = stage / f".float-final{attempt}"
+        cover = _bake_pages(scene, final, bake_page, final_dir, progress)
+        err = minimise.verify(full, final, charts, full_pages,
+                              lambda p, d=final_dir: _unspill_page(d, p), display)
+        bad = err > opts.minimise.max_error
+        if not bad.any() or attempt == 2:
+            break
+        # a chart whose prediction failed gets twice its density (a constant one its full)
+        info["rebaked_charts"] += int(bad.sum())
+        scale[bad & constant] = 1.0
+        constant[bad] = False
+        scale[bad] = np.minimum(1.0, scale[bad] * 2)
+        shutil.rmtree(final_dir)
+    reps = final.chart_rep == np.arange(charts.count)
+    info.update(constant_charts=int((final.chart_constant & reps).sum()),
+                scaled_charts=int(((final.chart_scale < 1) & ~final.chart_constant & reps).sum()),
+                texels_final=int(final.chart_rect[reps, 2:].prod(1).sum()),
+                verified_max_error_lsb=float(err.max(initial=0.0)),
+                charts_over_bound=int(bad.sum()), pages_final=final.page_count)
+    info["texels_saved"] = info["texels_full"] - info["texels_final"]
+    return final, final_dir, cover, info
 
 
 def _spill_page(folder: Path, p: int, page: BakedPage) -> None:
@@ -470,7 +563,8 @@ class CheckAccumulator:
         self.tol = TOL
         self.rel: list[np.ndarray] = []
         self.n = {"covered_gpu": [0, 0], "covered_ref": [0, 0], "mismatch": 0,
-                  "mismatch_area_max": 0.0, "owner_differs": 0}
+                  "mismatch_area_max": 0.0, "owner_differs": 0, "tie_texels": 0,
+                  "tie_rel_max": 0.0}
         self.worst = (-1.0, None)
 
     def add(self, p: int, size, faces, first_face: int, page: BakedPage) -> None:
@@ -491,9 +585,16 @@ class CheckAccumulator:
             self.n["mismatch_area_max"] = max(self.n["mismatch_area_max"],
                                               float(area[mism & covered].max(initial=0.0)))
         both = page.covered & covered
-        self.n["owner_differs"] += int((both & (page.owner != owner + first_face)).sum())
+        differs = both & (page.owner != owner + first_face)
+        self.n["owner_differs"] += int(differs.sum())
         err = relative_error(page.luminance, L)
-        bb = both
+        # ties of the rules (owner decided by a float32 near-tie in distance, or a texel the
+        # owner only grazes) are reported apart: the sample point is ambiguous there
+        ties = both & (differs | (area < self.tol.tie_area))
+        if ties.any():
+            self.n["tie_texels"] += int(ties.sum())
+            self.n["tie_rel_max"] = max(self.n["tie_rel_max"], float(err[ties].max()))
+        bb = both & ~ties
         if bb.any():
             self.rel.append(err[bb])
             j = np.unravel_index(np.argmax(np.where(bb, err, -1)), err.shape)
@@ -512,6 +613,8 @@ class CheckAccumulator:
             "coverage_mismatch": self.n["mismatch"],
             "coverage_mismatch_max_area": self.n["mismatch_area_max"],
             "owner_differs": self.n["owner_differs"],
+            "tie_texels": self.n["tie_texels"],
+            "tie_rel_error_max": self.n["tie_rel_max"],
             "rel_error_max": float(rel.max()),
             "rel_error_p999": float(np.percentile(rel, 99.9)),
             "worst_texel": self.worst[1],

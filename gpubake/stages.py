@@ -185,6 +185,10 @@ class Layout:
     page_sizes: np.ndarray
     padding: int
     warnings: tuple[str, ...] = ()
+    face_baked: np.ndarray | None = None  # (F,) bool: drawn (False: shares a duplicate's texels)
+    chart_scale: np.ndarray | None = None  # (C,) density factor chosen by minimisation
+    chart_constant: np.ndarray | None = None  # (C,) bool: baked as a 4x4 constant block
+    chart_rep: np.ndarray | None = None  # (C,) int: chart whose texels this chart shares
 
     @property
     def page_count(self) -> int:

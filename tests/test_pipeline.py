@@ -38,6 +38,7 @@ def test_room_gpu_matches_reference(room_bake):
     assert c["coverage_mismatch_max_area"] < TOL.tie_area
     assert c["rel_error_p999"] <= TOL.rel_p999, c
     assert c["rel_error_max"] <= TOL.rel_max, c
+    assert c["tie_texels"] <= 1e-3 * n and c["tie_rel_error_max"] <= TOL.tie_rel_max, c
 
 
 def test_room_report(room_bake):

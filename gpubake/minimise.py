@@ -1,0 +1,188 @@
+"""Minimisation: skip texels the output does not need.
+
+After the full-density bake, every untextured chart is examined in display
+units (its tone-mapped 8-bit values as floats, before dither):
+
+* a chart whose covered texels are all within ``max_error`` of their mean is
+  *constant* and becomes a 4 x 4 block;
+* otherwise the chart's density is divided by the largest power of two
+  ``k`` (up to ``max_factor``) for which the bilinear reconstruction of its
+  ``k x k`` block averages stays within ``max_error`` of the full-density
+  values at every covered texel (a prediction of baking it at 1/k);
+* textured charts keep their texture's density.
+
+The final bake is then checked against the full-density bake (bilinear lookup
+of the final chart at every full-density texel centre, in the same display
+units); a chart that misses the bound returns to the next larger density.
+All comparisons are against the *full-density bake*, in 8-bit steps of the
+output after tone mapping (false colour: a chart is constant when all its
+texels fall in one band; smooth scaling is not used, bands are exact).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from .layout import Charts
+from .stages import Layout
+
+
+@dataclass(frozen=True)
+class MinimiseOptions:
+    max_error: float = 0.5  # 8-bit steps (LSB) of the output
+    max_factor: int = 64  # largest density reduction for smooth charts
+    min_saving: float = 0.02  # re-bake only when it saves at least this fraction of texels
+
+
+@dataclass(frozen=True)
+class Decision:
+    """scale: (C,) density factor, constant: (C,) bool, predicted: (C,) error in LSB."""
+
+    scale: np.ndarray
+    constant: np.ndarray
+    predicted: np.ndarray
+
+
+DisplayFn = Callable[[np.ndarray], np.ndarray]  # (..., 3) L -> (..., 3) display, 0..255 float
+
+
+def _chart_texels(layout: Layout, lum: np.ndarray, owner: np.ndarray, c: int):
+    x, y, w, h = (int(v) for v in layout.chart_rect[c])
+    sub_o = owner[y:y + h, x:x + w]
+    mask = sub_o >= 0
+    mask[mask] = layout.face_chart[sub_o[mask]] == c
+    return lum[y:y + h, x:x + w], mask
+
+
+def _predict(d: np.ndarray, mask: np.ndarray, k: int) -> float:
+    """Max |bilinear reconstruction of k x k block means - d| over the chart's texels."""
+    from .post import fill_gutter
+
+    h, w = mask.shape
+    hb, wb = -(-h // k), -(-w // k)
+    pad = np.zeros((hb * k, wb * k, d.shape[2]))
+    m = np.zeros((hb * k, wb * k))
+    pad[:h, :w] = np.where(mask[..., None], d, 0)
+    m[:h, :w] = mask
+    sums = pad.reshape(hb, k, wb, k, -1).sum(axis=(1, 3))
+    cnt = m.reshape(hb, k, wb, k).sum(axis=(1, 3))
+    cov = cnt > 0
+    low = np.divide(sums, cnt[..., None], out=np.zeros_like(sums), where=cov[..., None])
+    if not cov.all():
+        low = fill_gutter(low.astype(np.float32), cov).astype(np.float64)
+    # bilinear lookup of the low-res chart at the full-res texel centres
+    jj, ii = np.nonzero(mask)
+    fy = (jj + 0.5) / k - 0.5
+    fx = (ii + 0.5) / k - 0.5
+    y0 = np.clip(np.floor(fy), 0, hb - 1).astype(int)
+    x0 = np.clip(np.floor(fx), 0, wb - 1).astype(int)
+    y1 = np.minimum(y0 + 1, hb - 1)
+    x1 = np.minimum(x0 + 1, wb - 1)
+    ty = np.clip(fy - y0, 0, 1)[:, None]
+    tx = np.clip(fx - x0, 0, 1)[:, None]
+    rec = ((1 - ty) * ((1 - tx) * low[y0, x0] + tx * low[y0, x1])
+           + ty * ((1 - tx) * low[y1, x0] + tx * low[y1, x1]))
+    return float(np.abs(rec - d[jj, ii]).max(initial=0.0))
+
+
+def decide(layout: Layout, charts: Charts, pages: Callable[[int], tuple[np.ndarray, np.ndarray]],
+           display: DisplayFn, opts: MinimiseOptions, smooth: bool = True) -> Decision:
+    """Choose per-chart density factors from the full-density pages.
+
+    pages(p) -> (lum (H, W, 3) float32, owner (H, W) int32) of the full-density bake;
+    display(L) -> display values in 8-bit steps (floats, before dither).
+    """
+    n = charts.count
+    scale = np.ones(n)
+    constant = np.zeros(n, bool)
+    predicted = np.zeros(n)
+    cand = np.nonzero(~charts.textured & (layout.chart_rep == np.arange(n)))[0]
+    for p in range(layout.page_count):
+        on = cand[layout.chart_page[cand] == p]
+        if on.size == 0:
+            continue
+        lum, owner = pages(p)
+        for c in on:
+            sub, mask = _chart_texels(layout, lum, owner, int(c))
+            if not mask.any():
+                constant[c] = True
+                continue
+            d = display(sub)
+            vals = d[mask]
+            spread = float(np.abs(vals - vals.mean(axis=0)).max())
+            if spread <= opts.max_error:
+                constant[c] = True
+                predicted[c] = spread
+                continue
+            if not smooth:
+                continue
+            k = 2
+            while k <= opts.max_factor and min(mask.shape) >= 2 * k:
+                e = _predict(d, mask, k)
+                if e > opts.max_error:
+                    break
+                scale[c] = 1.0 / k
+                predicted[c] = e
+                k *= 2
+    # duplicates follow their representative
+    scale = scale[layout.chart_rep]
+    constant = constant[layout.chart_rep]
+    return Decision(scale=scale, constant=constant, predicted=predicted[layout.chart_rep])
+
+
+def verify(full: Layout, final: Layout, charts: Charts,
+           full_pages: Callable[[int], tuple[np.ndarray, np.ndarray]],
+           final_pages: Callable[[int], tuple[np.ndarray, np.ndarray]],
+           display: DisplayFn) -> np.ndarray:
+    """(C,) max error (8-bit steps) of every chart of ``final`` against ``full``: the final
+    chart's display values, gutter-filled, looked up bilinearly at each full-density
+    texel centre of the chart (mapped through the chart's own scaling)."""
+    from .post import fill_gutter
+
+    n = charts.count
+    err = np.zeros(n)
+    changed = np.nonzero((final.chart_scale < 1) | final.chart_constant)[0]
+    changed = changed[final.chart_rep[changed] == changed]
+    cache: dict[tuple[str, int], tuple[np.ndarray, np.ndarray]] = {}
+
+    def page(which: str, p: int):
+        key = (which, p)
+        if key not in cache:
+            if len(cache) > 4:
+                cache.clear()
+            cache[key] = (full_pages if which == "full" else final_pages)(p)
+        return cache[key]
+
+    for c in changed:
+        lum_f, own_f = page("full", int(full.chart_page[c]))
+        sub_f, m_f = _chart_texels(full, lum_f, own_f, int(c))
+        lum_n, own_n = page("final", int(final.chart_page[c]))
+        sub_n, m_n = _chart_texels(final, lum_n, own_n, int(c))
+        if not m_f.any():
+            continue
+        d_f = display(sub_f)
+        d_n = display(fill_gutter(np.ascontiguousarray(sub_n, np.float32), m_n)
+                      if m_n.any() else sub_n)
+        jj, ii = np.nonzero(m_f)
+        if final.chart_constant[c]:
+            big = max(float(charts.ext[c].max()), 1e-30)
+            fx = 1.0 + (ii + 0.5) * 2.0 / big - 0.5
+            fy = 1.0 + (jj + 0.5) * 2.0 / big - 0.5
+        else:
+            s = float(final.chart_scale[c])
+            fx = (ii + 0.5) * s - 0.5
+            fy = (jj + 0.5) * s - 0.5
+        h, w = m_n.shape
+        x0 = np.clip(np.floor(fx), 0, w - 1).astype(int)
+        y0 = np.clip(np.floor(fy), 0, h - 1).astype(int)
+        x1 = np.minimum(x0 + 1, w - 1)
+        y1 = np.minimum(y0 + 1, h - 1)
+        tx = np.clip(fx - x0, 0, 1)[:, None]
+        ty = np.clip(fy - y0, 0, 1)[:, None]
+        rec = ((1 - ty) * ((1 - tx) * d_n[y0, x0] + tx * d_n[y0, x1])
+               + ty * ((1 - tx) * d_n[y1, x0] + tx * d_n[y1, x1]))
+        err[c] = float(np.abs(rec - d_f[jj, ii]).max())
+    return err[final.chart_rep]
