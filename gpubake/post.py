@@ -1,0 +1,332 @@
+"""Post-processing of baked pages: gutter fill, sRGB curve, 8-bit quantisation.
+
+Small pure functions over float images ``(H, W, C)`` (row 0 = top, see
+:mod:`gpubake.stages`).  Nothing here looks at the GPU.
+
+Gutter fill and what it guarantees
+----------------------------------
+:func:`fill_gutter` writes every texel that no face covers and never touches a
+covered one (validity comes from the ``covered`` mask only, so black covered
+texels are kept and the uncovered input values -- even NaN -- are ignored).
+It works in two phases:
+
+1. **Dilation rings** (``rings`` of them, 16 by default).  Ring ``r`` is the
+   set of uncovered texels at chessboard distance exactly ``r`` from the
+   covered texels; it is filled from ring ``r - 1`` (ring 0 = covered).  A ring
+   texel takes the *chart* (``chart_id``; one chart for all when it is not
+   given) with the smallest id among its filled edge neighbours -- or, when it
+   has none, among its filled diagonal neighbours -- and the mean value of
+   those neighbours of that chart.  Straight chart edges are therefore
+   extended as by clamp-to-edge, convex corners by their corner texel, and no
+   texel ever averages two charts.
+2. **Push-pull** for what is left (texels farther than ``rings`` from every
+   covered texel): a coverage-weighted 2x2 pyramid is built down to 1x1 and
+   holes are pulled up from the coarser level by bilinear upsampling, which
+   gives a smooth fill of the empty parts of a page.  A page with no covered
+   texel at all is filled with zeros.
+
+Guarantee (G).  Let ``d_A(t)`` be the chessboard distance from texel ``t`` to
+the covered texels of chart ``A``.  If ``d_A(t) <= rings`` and ``d_A(t) <
+d_B(t)`` for every other chart ``B``, then ``t`` receives a convex combination
+of ``A``'s covered values (for a chart of one constant colour: exactly that
+colour).  Proof: by induction on the ring; every filled neighbour of ``t`` is at
+distance ``d_A(t) - 1`` from ``A`` and, by the triangle inequality, farther than
+that from every other chart, so it carries ``A``'s values only.  (G) needs no
+``chart_id`` when charts are separated; ``chart_id`` only matters where the
+covered texels of different charts are adjacent or equidistant.
+
+With the layout of :func:`gpubake.pack.pack_rects` (content origins multiples
+of ``align``, contents ``>= 2 * padding`` texels apart, covered texels of a
+chart inside its rectangle) (G) gives, writing ``p = padding``:
+
+* **bilinear** (level 0): a bilinear lookup anywhere within half a texel of a
+  chart's covered texels reads only texels at chessboard distance ``<= 1``, all
+  of which hold the chart's own values, whenever ``p >= 1``;
+* **mip level k** (2x2 box filter applied k times, i.e. aligned blocks of
+  ``B = 2^k`` texels): every block that contains a covered texel of chart ``A``
+  averages only ``A``'s values, provided ``rings >= B - 1`` and either
+  ``B <= p + 1`` (any alignment), or ``B`` divides ``align`` and ``B <= 2p``.
+  (Such a block cannot start left of / above an aligned content origin, so it
+  reaches at most ``B - 1`` texels beyond the content on the right / bottom,
+  where the next chart's aligned origin is ``>= B + 1`` texels further.)
+
+  So the box-mip levels ``1 .. K`` are clean with ``K = log2(2p)`` when ``align``
+  is a multiple of ``2p`` (``p`` a power of two): ``p = 2, align = 4`` gives
+  ``K = 2``; ``p = 4, align = 8`` gives ``K = 3``; ``p = 8, align = 16`` gives
+  ``K = 4``.  Each level halves the gutter (``p / 2^k`` texels at level ``k``),
+  so level ``log2(p) + 1`` -- half a texel of gutter -- is the last one that
+  can be clean.
+
+Not guaranteed: texels of a chart's rectangle far from its covered texels,
+blocks beyond level ``K``, and bilinear lookups *within* coarser mip levels
+that reach the next block outside the chart (they blend towards the
+neighbouring gutter, as with any atlas).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+
+__all__ = [
+    "fill_gutter",
+    "downsample_box",
+    "srgb_encode",
+    "srgb_decode",
+    "quantize_uint8",
+    "dither_to_uint8",
+    "BAYER8",
+]
+
+
+def fill_gutter(
+    img: np.ndarray,
+    covered: np.ndarray,
+    chart_id: np.ndarray | None = None,
+    *,
+    rings: int = 16,
+    return_chart: bool = False,
+):
+    """Fill every uncovered texel of ``img``; covered texels are returned unchanged.
+
+    img:      (H, W, C) (or (H, W)) float image; values at uncovered texels are
+              ignored (they may be anything, NaN included).
+    covered:  (H, W) bool, texels that hold valid data.
+    chart_id: optional (H, W) int, the chart of each covered texel (>= 0; values
+              at uncovered texels are ignored, -1 by convention).  It is not
+              needed for the guarantee (every gutter texel copies one covered
+              texel, so charts never mix); it is validated and used for the
+              ``return_chart`` map.
+    rings:    chessboard distance up to which uncovered texels copy their nearest
+              covered texel; farther texels are filled by push-pull.
+    return_chart: also return an (H, W) int32 map of the chart each texel's
+              value comes from (``chart_id`` of the source texel, 0 for every
+              chart when ``chart_id`` is None; -1 for push-pull texels).
+
+    Returns a new float32 array of the shape of ``img`` (and the chart map).
+    See the module docstring for the exact guarantee.
+    """
+    img = np.asarray(img)
+    squeeze = img.ndim == 2
+    if squeeze:
+        img = img[:, :, None]
+    if img.ndim != 3:
+        raise ValueError(f"img must be (H, W, C) or (H, W), got shape {img.shape}")
+    hh, ww, cc = img.shape
+    covered = np.asarray(covered, dtype=bool)
+    if covered.shape != (hh, ww):
+        raise ValueError(f"covered has shape {covered.shape}, expected {(hh, ww)}")
+    if rings < 0:
+        raise ValueError(f"rings must be >= 0, got {rings}")
+    if chart_id is not None:
+        chart_id = np.asarray(chart_id)
+        if chart_id.shape != (hh, ww):
+            raise ValueError(f"chart_id has shape {chart_id.shape}, expected {(hh, ww)}")
+        if covered.any() and int(chart_id[covered].min()) < 0:
+            raise ValueError("chart_id must be >= 0 at every covered texel")
+
+    out = np.zeros((hh, ww, cc), np.float32)
+    np.copyto(out, img, casting="unsafe", where=covered[:, :, None])
+    src_chart = np.full((hh, ww), -1, np.int32)
+    if chart_id is None:
+        src_chart[covered] = 0
+    else:
+        src_chart[covered] = chart_id[covered]
+
+    filled = covered
+    if covered.any() and not covered.all() and rings > 0:
+        # phase 1: nearest covered texel within chessboard distance `rings`
+        empty = ~covered
+        dist, near_c = ndimage.distance_transform_cdt(
+            empty, metric="chessboard", return_indices=True
+        )
+        zone = empty & (dist <= rings)
+        near_e = ndimage.distance_transform_edt(empty, return_distances=False, return_indices=True)
+        t = np.flatnonzero(zone)
+        ty, tx = np.divmod(t, ww)
+        ey = near_e[0].ravel()[t]
+        ex = near_e[1].ravel()[t]
+        # the Euclidean-nearest texel is used where it is also chessboard-nearest
+        ok = np.maximum(np.abs(ey - ty), np.abs(ex - tx)) == dist.ravel()[t]
+        src = np.where(ok, ey * ww + ex, near_c[0].ravel()[t] * ww + near_c[1].ravel()[t])
+        flat = out.reshape(-1, cc)
+        flat[t] = flat[src]
+        src_chart.ravel()[t] = src_chart.ravel()[src]
+        filled = covered | zone
+
+    if not filled.all():
+        # phase 2: push-pull for the rest (all zeros when nothing is covered)
+        holes = np.flatnonzero(~filled)
+        out.reshape(-1, cc)[holes] = _push_pull(out, filled, holes)
+
+    res = out[:, :, 0] if squeeze else out
+    return (res, src_chart) if return_chart else res
+
+
+def _push_pull(img: np.ndarray, known: np.ndarray, holes: np.ndarray) -> np.ndarray:
+    """Values at the flat indices ``holes``: a coverage-weighted 2x2 pyramid down
+    to 1x1, then every level's holes pulled up from the coarser level by
+    bilinear upsampling.  ``img`` must be 0 wherever ``known`` is False."""
+    wgt = known.astype(np.float32)
+    col = img.astype(np.float32, copy=False)
+    levels = []
+    while col.shape[0] > 1 or col.shape[1] > 1:
+        col = _sum2x2(col)
+        wgt = _sum2x2(wgt[:, :, None])[:, :, 0]
+        levels.append((col, wgt))
+    col, wgt = levels[-1]
+    cur = col / np.maximum(wgt, 1e-30)[:, :, None]  # 0 where nothing is known at all
+    for col, wgt in reversed(levels[:-1]):
+        up = _upsample2(cur, col.shape[:2])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            own = col / wgt[:, :, None]
+        cur = np.where(wgt[:, :, None] > 0, own, up)
+    # level 0: bilinear taps of the coarser level at the holes only
+    hy, hx = np.divmod(holes, img.shape[1])
+    acc = np.zeros((holes.shape[0], cur.shape[2]), np.float32)
+    for iy, wy in _taps(hy, cur.shape[0]):
+        for ix, wx in _taps(hx, cur.shape[1]):
+            acc += (wy * wx) * cur[iy, ix]
+    return acc
+
+
+def _taps(j: np.ndarray, n_in: int):
+    """The two bilinear taps (index, weight) of 2x upsampling for output indices j:
+    ``2i`` reads ``i - 1`` (1/4) and ``i`` (3/4), ``2i + 1`` reads ``i`` (3/4) and
+    ``i + 1`` (1/4), indices clamped to the input."""
+    i = j // 2
+    odd = (j % 2).astype(bool)
+    other = np.clip(np.where(odd, i + 1, i - 1), 0, n_in - 1)
+    i = np.minimum(i, n_in - 1)
+    return ((i, np.float32(0.75)), (other, np.float32(0.25)))
+
+
+def _sum2x2(a: np.ndarray) -> np.ndarray:
+    """2x2 block sums; odd sizes are padded with zeros (zero weight)."""
+    h, w = a.shape[:2]
+    ph, pw = h % 2, w % 2
+    if ph or pw:
+        a = np.pad(a, ((0, ph), (0, pw), (0, 0)))
+    return a[0::2, 0::2] + a[1::2, 0::2] + a[0::2, 1::2] + a[1::2, 1::2]
+
+
+def _upsample2(a: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Bilinear upsampling by 2 (texel centres aligned, edges clamped), cropped
+    to ``shape``: output texel ``2i`` is ``a[i - 1] / 4 + 3 a[i] / 4``, ``2i + 1``
+    is ``3 a[i] / 4 + a[i + 1] / 4``."""
+    for axis, n_out in ((0, shape[0]), (1, shape[1])):
+        a = np.moveaxis(a, axis, 0)
+        p = np.concatenate([a[:1], a, a[-1:]], axis=0)
+        mid = 0.75 * p[1:-1]
+        out = np.empty((2 * a.shape[0],) + a.shape[1:], np.float32)
+        out[0::2] = mid + 0.25 * p[:-2]
+        out[1::2] = mid + 0.25 * p[2:]
+        a = np.moveaxis(out[:n_out], 0, axis)
+    return a
+
+
+def downsample_box(img: np.ndarray) -> np.ndarray:
+    """One 2x2 box-filtered mip level (what viewers' mipmap generation does).
+
+    (H, W, ...) -> (max(1, H // 2), max(1, W // 2), ...); an odd row/column
+    count drops the last row/column, a size of 1 stays 1.  Computed in float64
+    and returned as float64.
+    """
+    a = np.asarray(img, dtype=np.float64)
+    if a.shape[0] > 1:
+        n = a.shape[0] // 2 * 2
+        a = 0.5 * (a[0:n:2] + a[1:n:2])
+    if a.shape[1] > 1:
+        n = a.shape[1] // 2 * 2
+        a = 0.5 * (a[:, 0:n:2] + a[:, 1:n:2])
+    return a
+
+
+# -- sRGB -------------------------------------------------------------------------
+
+
+def _float(x) -> np.ndarray:
+    a = np.asarray(x)
+    if not np.issubdtype(a.dtype, np.floating):
+        a = a.astype(np.float64)
+    return a
+
+
+def srgb_encode(linear) -> np.ndarray:
+    """Linear [0, 1] -> sRGB-encoded [0, 1] (IEC 61966-2-1 piecewise curve).
+
+    ``12.92 x`` for ``x <= 0.0031308``, else ``1.055 x^(1/2.4) - 0.055``.  Input
+    is clamped to [0, 1] (NaN -> 0), 0 and 1 map exactly to 0 and 1; the result
+    has the input's float dtype (float64 for non-float input), computed in
+    float64.
+    """
+    a = _float(linear)
+    x = np.clip(np.nan_to_num(a.astype(np.float64), nan=0.0), 0.0, 1.0)
+    y = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
+    y = np.where(x >= 1.0, 1.0, y)  # 0 and 1 map exactly
+    return np.clip(y, 0.0, 1.0).astype(a.dtype, copy=False)
+
+
+def srgb_decode(encoded) -> np.ndarray:
+    """sRGB-encoded [0, 1] -> linear [0, 1], the inverse of :func:`srgb_encode`.
+
+    ``x / 12.92`` for ``x <= 0.04045``, else ``((x + 0.055) / 1.055)^2.4``;
+    clamped to [0, 1] (NaN -> 0), dtype as in :func:`srgb_encode`.
+    """
+    a = _float(encoded)
+    x = np.clip(np.nan_to_num(a.astype(np.float64), nan=0.0), 0.0, 1.0)
+    y = np.where(x <= 0.04045, x / 12.92, np.power((x + 0.055) / 1.055, 2.4))
+    y = np.where(x >= 1.0, 1.0, y)  # 0 and 1 map exactly
+    return np.clip(y, 0.0, 1.0).astype(a.dtype, copy=False)
+
+
+# -- 8-bit quantisation ---------------------------------------------------------
+
+
+def _bayer(n: int) -> np.ndarray:
+    m = np.zeros((1, 1), np.int64)
+    while m.shape[0] < n:
+        m = np.block([[4 * m, 4 * m + 2], [4 * m + 3, 4 * m + 1]])
+    return m
+
+
+#: 8x8 Bayer index matrix (values 0..63), ``BAYER8[row % 8, col % 8]``.
+BAYER8 = _bayer(8)
+BAYER8.setflags(write=False)
+
+
+def _unit(img01) -> np.ndarray:
+    a = np.asarray(img01, dtype=np.float64)
+    return np.clip(np.nan_to_num(a, nan=0.0), 0.0, 1.0)
+
+
+def quantize_uint8(img01) -> np.ndarray:
+    """[0, 1] -> uint8 by rounding ``255 x`` to nearest (halves up); clamped, NaN -> 0."""
+    return np.floor(_unit(img01) * 255.0 + 0.5).astype(np.uint8)
+
+
+def dither_to_uint8(img01, origin: tuple[int, int] = (0, 0)) -> np.ndarray:
+    """[0, 1] -> uint8 with an ordered 8x8 Bayer dither.
+
+    ``q = floor(255 x + t)`` with the threshold ``t = (BAYER8[(row + oy) % 8,
+    (col + ox) % 8] + 0.5) / 64`` in (0, 1), the same for every channel, where
+    ``origin = (ox, oy)`` shifts the pattern (e.g. a tile's position in a larger
+    image).  Deterministic: it depends on the value and the texel position only
+    (not on coverage), so the same input gives byte-identical output.  Every
+    exactly representable level ``k / 255`` -- 0 and 1 included -- maps to ``k``
+    (``t`` stays within (1/128, 127/128)); in between, the mean over an 8x8 tile
+    is ``255 x`` to within 1/64.  Input clamped to [0, 1], NaN -> 0.  Accepts
+    (H, W) or (H, W, C).
+    """
+    x = _unit(img01)
+    if x.ndim < 2:
+        raise ValueError(f"image must be (H, W) or (H, W, C), got shape {x.shape}")
+    hh, ww = x.shape[:2]
+    ox, oy = int(origin[0]), int(origin[1])
+    rows = (np.arange(hh) + oy) % 8
+    cols = (np.arange(ww) + ox) % 8
+    t = (BAYER8[rows[:, None], cols[None, :]] + 0.5) / 64.0
+    if x.ndim == 3:
+        t = t[:, :, None]
+    q = np.floor(x * 255.0 + t)
+    return np.clip(q, 0, 255).astype(np.uint8)
