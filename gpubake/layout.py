@@ -1,9 +1,12 @@
 """Lightmap layout: faces, charts, texel density, packing into pages.
 
-* Faces: every triangle shows its positive side; a second, reversed face with
-  its own texels is added for the negative side of two-sided materials whose
-  sides differ (the primitive has ``_ILLUMINANCE_NEG`` or the material
-  transmits, ktd > 0). Triangles with zero 3-D area are invisible and dropped.
+* Faces: every triangle shows its positive side. Two-sided materials also get
+  a reversed face for the negative side, showing that side's own luminance
+  ``color (kd E- + ktd E+)/pi + color SelfLum``: its own chart of texels where
+  the sides differ, a 4 x 4 black block where the negative side is unlit, the
+  positive side's texels where both sides are equal. One-sided materials show
+  nothing from behind (the exports are ``solid TRUE``). Triangles with zero
+  3-D area are invisible and dropped.
 * Charts: connected islands of TEXCOORD_1 per object when the primitive has
   it, otherwise xatlas charts computed per object in a worker process with a
   timeout, falling back to a box projection per face group when xatlas fails.
@@ -205,7 +208,10 @@ class Charts:
     local: (F, 3, 2) float64 texel coordinates of each face inside its chart's
     box (origin at the box corner, full density); ext: (C, 2) float64 box size;
     density: (C,) texels per metre (already capped so a chart fits a page);
-    textured: (C,) bool.
+    textured: (C,) bool; constant: (C,) bool, charts known to be constant (the
+    black negative side of a surface lit on one side only); share: (C,) int, the
+    chart whose texels this one shows (a negative side equal to its positive
+    side), -1 for none.
     """
 
     tri: np.ndarray
@@ -216,6 +222,8 @@ class Charts:
     density: np.ndarray
     textured: np.ndarray
     warnings: tuple[str, ...] = ()
+    constant: np.ndarray | None = None
+    share: np.ndarray | None = None
 
     @property
     def count(self) -> int:
@@ -273,22 +281,42 @@ def make_charts(scene: Scene, opts: LayoutOptions) -> Charts:
     chart_density = np.concatenate(dens_l)
     side = np.zeros(tri.shape[0], np.int8)
 
-    # negative sides: a reversed copy of the chart with its own texels
+    # negative sides of two-sided surfaces: a reversed copy of each face, its own chart
+    # of texels where the two sides differ, the front's texels where they are equal
     mats = scene.materials
-    two = np.array([mats[scene.meshes[m].material].double_sided and (
-        scene.meshes[m].has_e_neg or mats[scene.meshes[m].material].ktd > 0)
-        for m in range(len(scene.meshes))], bool)
+    two = np.array([mats[m.material].double_sided for m in scene.meshes], bool)
     back = two[scene.mesh[tri]]
+    forced_constant = np.zeros(nchart, bool)
+    share = np.full(nchart, -1, np.int64)
     if back.any():
+        bt = tri[back]
+        mat = scene.material[bt]
+        kd = np.array([m.kd for m in mats])[mat]
+        ktd = np.array([m.ktd for m in mats])[mat]
+        emit = np.array([m.emissive for m in mats], bool)[mat]
+        ep, en = scene.e_pos[bt], scene.e_neg[bt]
+        # L_front = c (kd E+ + ktd E-), L_back = c (kd E- + ktd E+): equal iff
+        # (kd - ktd)(E+ - E-) = 0; the back is black iff E- = 0, ktd E+ = 0, no SelfLum
+        same_f = ((kd - ktd)[:, None, None] * (ep - en) == 0).all(axis=(1, 2))
+        zero_f = (en == 0).all(axis=(1, 2)) & ((ktd[:, None, None] * ep) == 0).all(
+            axis=(1, 2)) & ~emit
         bc, binv = np.unique(chart[back], return_inverse=True)
-        tri = np.concatenate([tri, tri[back]])
-        # mirror u so the reversed face is counter-clockwise seen from the back
+        binv = binv.reshape(-1)
+        same_c = np.ones(bc.size, bool)
+        zero_c = np.ones(bc.size, bool)
+        np.logical_and.at(same_c, binv, same_f)
+        np.logical_and.at(zero_c, binv, zero_f)
+        tri = np.concatenate([tri, bt])
+        # reversed corners; mirrored u keeps a new chart's orientation, a shared chart
+        # keeps the front's own coordinates
         buv = uv[back][:, [0, 2, 1]].copy()
-        buv[:, :, 0] *= -1
+        buv[~same_c[binv], :, 0] *= -1
         uv = np.concatenate([uv, buv])
-        chart = np.concatenate([chart, nchart + binv.reshape(-1)])
+        chart = np.concatenate([chart, nchart + binv])
         chart_density = np.concatenate([chart_density, chart_density[bc]])
         side = np.concatenate([side, np.ones(int(back.sum()), np.int8)])
+        forced_constant = np.concatenate([forced_constant, zero_c & ~same_c])
+        share = np.concatenate([share, np.where(same_c, bc, -1)])
         nchart += bc.size
 
     # chart boxes; clamp charts that would exceed a page
@@ -318,7 +346,8 @@ def make_charts(scene: Scene, opts: LayoutOptions) -> Charts:
     textured = np.zeros(nchart, bool)
     textured[chart] = tex_mat[scene.material[tri]]
     return Charts(tri=tri, side=side, chart=chart, local=local, ext=ext * scale[:, None],
-                  density=chart_density, textured=textured, warnings=tuple(warnings))
+                  density=chart_density, textured=textured, warnings=tuple(warnings),
+                  constant=forced_constant, share=share)
 
 
 def _chart_keys(scene: Scene, charts: Charts, cw: np.ndarray, ch: np.ndarray,
@@ -366,6 +395,8 @@ def pack_charts(scene: Scene, charts: Charts, opts: LayoutOptions,
     n = charts.count
     scale = np.ones(n) if scale is None else np.asarray(scale, np.float64)
     constant = np.zeros(n, bool) if constant is None else np.asarray(constant, bool)
+    if charts.constant is not None:
+        constant = constant | charts.constant
     ext = charts.ext * scale[:, None]
     local = charts.local * scale[charts.chart][:, None, None]
     cw = np.maximum(1, np.ceil(ext[:, 0])).astype(np.int64)
@@ -377,6 +408,10 @@ def pack_charts(scene: Scene, charts: Charts, opts: LayoutOptions,
         cw[constant] = 4
         ch[constant] = 4
     rep = _chart_keys(scene, charts, cw, ch, local) if dedupe else np.arange(n)
+    if charts.share is not None:
+        shared = charts.share >= 0
+        rep[shared] = rep[charts.share[shared]]
+        cw[shared], ch[shared] = cw[charts.share[shared]], ch[charts.share[shared]]
     is_rep = rep == np.arange(n)
     from .pack import pack_rects
 

@@ -521,10 +521,16 @@ def _stats_dict(stats) -> dict:
 
 
 def _density_per_material(scene: Scene, layout: Layout) -> dict:
+    """Texels per metre the density rule gave each material's positive-side charts
+    (minimised charts excluded: their reduction is reported under "minimisation")."""
     out = {}
     fmat = scene.material[layout.face_tri]
+    keep = (layout.face_side == 0)
+    if layout.chart_scale is not None:
+        keep &= (layout.chart_scale == 1)[layout.face_chart] & ~layout.chart_constant[
+            layout.face_chart]
     for i, m in enumerate(scene.materials):
-        charts = np.unique(layout.face_chart[fmat == i])
+        charts = np.unique(layout.face_chart[(fmat == i) & keep])
         if charts.size:
             d = layout.chart_density[charts]
             out[m.name] = {"min": float(d.min()), "max": float(d.max())}

@@ -66,3 +66,42 @@ def test_minimised_bake_is_deterministic(tmp_path):
     rep = json.loads((outs[0] / "report.json").read_text())
     for f in rep["atlases"]["files"] + ["m.wrl"]:
         assert (outs[0] / f).read_bytes() == (outs[1] / f).read_bytes()
+
+
+def test_two_sided_faces(tmp_path):
+    """Negative sides: own texels where the sides differ, a 4x4 black block where the
+    negative side is unlit, the positive side's texels where both sides are equal;
+    one-sided materials get no negative side."""
+    from gpubake.exchange.gltf import load_gltf
+    from gpubake.layout import LayoutOptions, make_charts, pack_charts
+
+    pos, tri = quad_grid(2, 2, (1.0, 1.0))
+    e = np.full((len(pos), 3), 100.0)
+    spec = SceneSpec(meshes=[
+        MeshSpec(pos, tri, e, e_neg=e * 0.5, name="differs", material=0),
+        MeshSpec(pos + [2, 0, 0], tri, e, name="unlit_back", material=2),
+        MeshSpec(pos + [4, 0, 0], tri, e, e_neg=e, name="equal", material=0),
+        MeshSpec(pos + [6, 0, 0], tri, e, e_neg=e * 0.5, name="onesided", material=1),
+    ], materials=[MaterialSpec("two", kd=0.7, ktd=0.2, double_sided=True),
+                  MaterialSpec("one", kd=0.7, double_sided=False),
+                  MaterialSpec("opaque", kd=0.7, ktd=0.0, double_sided=True)])
+    scene = load_gltf(write_scene(tmp_path / "t.glb", spec))
+    opts = LayoutOptions(texel_size=0.05)
+    charts = make_charts(scene, opts)
+    lay = pack_charts(scene, charts, opts)
+    for m, info in enumerate(scene.meshes):
+        faces = scene.mesh[lay.face_tri] == m
+        back = faces & (lay.face_side == 1)
+        front = faces & (lay.face_side == 0)
+        bc = np.unique(lay.face_chart[back])
+        if info.name == "onesided":
+            assert not back.any()
+        elif info.name == "differs":
+            assert back.any() and not lay.chart_constant[bc].any()
+            assert set(lay.chart_rep[bc]).isdisjoint(set(lay.face_chart[front]))
+        elif info.name == "unlit_back":
+            assert lay.chart_constant[bc].all() and (lay.chart_rect[bc, 2:] == 4).all()
+        elif info.name == "equal":
+            fc = np.unique(lay.face_chart[front])
+            assert set(lay.chart_rep[bc]) <= set(lay.chart_rep[fc])
+            assert not lay.face_baked[back].any()  # drawn once, through the front
