@@ -58,6 +58,28 @@ vec3 nearest_bary(vec2 r0, vec2 r1, vec2 r2, float s) {
 }
 
 #ifdef TEXTURED
+// Texture coordinates amplify barycentric errors by the face's span in texture
+// pixels (and the texture's contrast): inside the face they are computed in
+// double precision from the float32 inputs (exact products), as fp64 is core in
+// GL 4.x. Outside (clamped points on an edge), the edge parameter is recomputed.
+dvec3 bary_dp(vec2 r0, vec2 r1, vec2 r2, vec3 w) {
+    dvec2 a = dvec2(r0), b = dvec2(r1), c = dvec2(r2);
+    if (w.x > 0.0 && w.y > 0.0 && w.z > 0.0) {
+        dvec3 e = dvec3(b.x * c.y - b.y * c.x, c.x * a.y - c.y * a.x, a.x * b.y - a.y * b.x);
+        return e / (e.x + e.y + e.z);
+    }
+    // on an edge (one weight 0): the projection parameter in double
+    dvec2 P[3] = dvec2[3](a, b, c);
+    int k = (w.x == 0.0) ? 1 : ((w.y == 0.0) ? 2 : 0);  // edge k -> k+1
+    if ((w.x == 0.0 ? 1 : 0) + (w.y == 0.0 ? 1 : 0) + (w.z == 0.0 ? 1 : 0) >= 2) return dvec3(w);
+    dvec2 d = P[(k + 1) % 3] - P[k];
+    double t = clamp(-dot(P[k], d) / dot(d, d), 0.0lf, 1.0lf);
+    dvec3 o = dvec3(0.0lf);
+    o[k] = 1.0lf - t;
+    o[(k + 1) % 3] = t;
+    return o;
+}
+
 // i mod n for any sign of i (GLSL's % is undefined for negative operands)
 int pmod(int i, int n) { return i >= 0 ? i % n : (n - 1) - ((-i - 1) % n); }
 
@@ -70,10 +92,10 @@ int wrap_index(int i, int n, int mode) {
     return pmod(i, n);                                      // REPEAT
 }
 
-vec3 sample_bilinear(vec2 x) {
+vec3 sample_bilinear(dvec2 x) {
     ivec2 size = textureSize(u_tex, 0);
-    vec2 f0 = floor(x);
-    vec2 f = x - f0;
+    dvec2 f0 = floor(x);
+    vec2 f = vec2(x - f0);
     ivec2 i0 = ivec2(f0) + g_uvbase;
     int xa = wrap_index(i0.x, size.x, u_wrap.x), xb = wrap_index(i0.x + 1, size.x, u_wrap.x);
     int ya = wrap_index(i0.y, size.y, u_wrap.y), yb = wrap_index(i0.y + 1, size.y, u_wrap.y);
@@ -113,7 +135,8 @@ void main() {
 #endif
     vec3 col = m0.rgb;
 #ifdef TEXTURED
-    col *= sample_bilinear(w.x * g_uv[0] + w.y * g_uv[1] + w.z * g_uv[2]);
+    dvec3 wd = bary_dp(r0, r1, r2, w);
+    col *= sample_bilinear(wd.x * dvec2(g_uv[0]) + wd.y * dvec2(g_uv[1]) + wd.z * dvec2(g_uv[2]));
 #endif
     vec3 L = col * e * INV_PI;
 #ifdef EMISSIVE
