@@ -66,7 +66,7 @@ from dataclasses import dataclass
 import numpy as np
 
 #: Up to this many rectangles, several sort orders are tried and the best kept.
-MULTI_ORDER_MAX = 5000
+MULTI_ORDER_MAX = 2000
 
 
 @dataclass(frozen=True, eq=False)

@@ -10,57 +10,61 @@ covered one (validity comes from the ``covered`` mask only, so black covered
 texels are kept and the uncovered input values -- even NaN -- are ignored).
 It works in two phases:
 
-1. **Dilation rings** (``rings`` of them, 16 by default).  Ring ``r`` is the
-   set of uncovered texels at chessboard distance exactly ``r`` from the
-   covered texels; it is filled from ring ``r - 1`` (ring 0 = covered).  A ring
-   texel takes the *chart* (``chart_id``; one chart for all when it is not
-   given) with the smallest id among its filled edge neighbours -- or, when it
-   has none, among its filled diagonal neighbours -- and the mean value of
-   those neighbours of that chart.  Straight chart edges are therefore
-   extended as by clamp-to-edge, convex corners by their corner texel, and no
-   texel ever averages two charts.
+1. **Nearest covered texel** for every uncovered texel at chessboard distance
+   ``d <= rings`` (16 by default) from the covered texels: it copies the
+   value of one covered texel at chessboard distance exactly ``d`` -- the
+   Euclidean-nearest covered texel (``scipy.ndimage.distance_transform_edt``)
+   when that one is at chessboard distance ``d`` (always the case beyond a
+   straight edge or a convex corner: straight edges are extended as by
+   clamp-to-edge, corners by their corner texel), otherwise the one found by
+   the chessboard distance transform.  A texel's value is a copy of a single
+   covered texel, so no texel ever mixes two charts.
 2. **Push-pull** for what is left (texels farther than ``rings`` from every
    covered texel): a coverage-weighted 2x2 pyramid is built down to 1x1 and
    holes are pulled up from the coarser level by bilinear upsampling, which
    gives a smooth fill of the empty parts of a page.  A page with no covered
    texel at all is filled with zeros.
 
+Both phases are deterministic: the same input gives the same bytes.
+
 Guarantee (G).  Let ``d_A(t)`` be the chessboard distance from texel ``t`` to
 the covered texels of chart ``A``.  If ``d_A(t) <= rings`` and ``d_A(t) <
-d_B(t)`` for every other chart ``B``, then ``t`` receives a convex combination
-of ``A``'s covered values (for a chart of one constant colour: exactly that
-colour).  Proof: by induction on the ring; every filled neighbour of ``t`` is at
-distance ``d_A(t) - 1`` from ``A`` and, by the triangle inequality, farther than
-that from every other chart, so it carries ``A``'s values only.  (G) needs no
-``chart_id`` when charts are separated; ``chart_id`` only matters where the
-covered texels of different charts are adjacent or equidistant.
+d_B(t)`` for every other chart ``B``, then ``t`` receives the value of a
+covered texel of ``A`` (for a chart of one constant colour: exactly that
+colour), because every covered texel at chessboard distance ``d_A(t)`` from
+``t`` belongs to ``A``.  (G) needs no ``chart_id``.
 
 With the layout of :func:`gpubake.pack.pack_rects` (content origins multiples
 of ``align``, contents ``>= 2 * padding`` texels apart, covered texels of a
-chart inside its rectangle) (G) gives, writing ``p = padding``:
+chart inside its rectangle) every texel within chessboard distance ``p =
+padding`` of a chart's covered texels is at distance ``>= p + 1`` from every
+other chart, so (G) applies to it.  For chart ``A`` this gives:
 
-* **bilinear** (level 0): a bilinear lookup anywhere within half a texel of a
-  chart's covered texels reads only texels at chessboard distance ``<= 1``, all
-  of which hold the chart's own values, whenever ``p >= 1``;
-* **mip level k** (2x2 box filter applied k times, i.e. aligned blocks of
-  ``B = 2^k`` texels): every block that contains a covered texel of chart ``A``
-  averages only ``A``'s values, provided ``rings >= B - 1`` and either
-  ``B <= p + 1`` (any alignment), or ``B`` divides ``align`` and ``B <= 2p``.
-  (Such a block cannot start left of / above an aligned content origin, so it
-  reaches at most ``B - 1`` texels beyond the content on the right / bottom,
-  where the next chart's aligned origin is ``>= B + 1`` texels further.)
-
-  So the box-mip levels ``1 .. K`` are clean with ``K = log2(2p)`` when ``align``
-  is a multiple of ``2p`` (``p`` a power of two): ``p = 2, align = 4`` gives
-  ``K = 2``; ``p = 4, align = 8`` gives ``K = 3``; ``p = 8, align = 16`` gives
-  ``K = 4``.  Each level halves the gutter (``p / 2^k`` texels at level ``k``),
-  so level ``log2(p) + 1`` -- half a texel of gutter -- is the last one that
-  can be clean.
+* **bilinear at level 0**: a lookup anywhere within half a texel of ``A``'s
+  covered texels reads only texels at chessboard distance ``<= 1`` from them:
+  clean whenever ``p >= 1``;
+* **box-filtered mip level k** (the 2x2 box filter applied k times, i.e.
+  aligned blocks of ``B = 2^k`` texels): every block that contains a covered
+  texel of ``A`` averages only ``A``'s values, provided ``rings >= B - 1`` and
+  either ``B <= p + 1`` (any alignment) or ``B`` divides ``align`` and
+  ``B <= 2p``.  (An aligned block cannot start left of / above an aligned
+  content origin, so it reaches at most ``B - 1`` texels beyond the content to
+  the right / bottom, where the next chart's content, aligned too, is
+  ``>= B + 1`` texels further.)  Hence levels ``1 .. K`` are clean with
+  ``K = log2(2p)`` when ``p`` is a power of two and ``align`` a multiple of
+  ``2p``: ``p = 2, align = 4``: ``K = 2``; ``p = 4, align = 8``: ``K = 3``;
+  ``p = 8, align = 16``: ``K = 4``.  Each level halves the gutter (``p / 2^k``
+  texels at level ``k``); level ``log2(p) + 1``, half a texel of gutter, is
+  the last one that can be clean.
+* **bilinear at mip level k** (what a trilinear viewer reads): a lookup within
+  half a level-0 texel of ``A``'s covered texels reads level-k texels whose
+  blocks lie within chessboard distance ``1.5 B`` of them, so it is clean when
+  ``1.5 * 2^k <= p`` (and ``rings >= 1.5 * 2^k``), whatever the alignment:
+  ``p = 2``: level 0 only; ``p = 3`` or ``4``: levels 0-1; ``p = 8``: 0-2.
 
 Not guaranteed: texels of a chart's rectangle far from its covered texels,
-blocks beyond level ``K``, and bilinear lookups *within* coarser mip levels
-that reach the next block outside the chart (they blend towards the
-neighbouring gutter, as with any atlas).
+levels beyond these bounds (their lookups at a chart's edge blend a fraction
+of the neighbouring gutter in, as in any atlas).
 """
 
 from __future__ import annotations

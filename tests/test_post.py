@@ -83,6 +83,11 @@ def lookup_points(covered_sub, x, y):
     return u.ravel(), v.ravel()
 
 
+def bilinear_at_level(mips, k, u, v):
+    """Bilinear lookup in mip level k at level-0 texel coordinates (u, v)."""
+    return bilinear(mips[k], np.asarray(u) / 2**k, np.asarray(v) / 2**k)
+
+
 def chart_mask(covered, chart_id, i, x, y, w, h):
     return covered[y : y + h, x : x + w] & (chart_id[y : y + h, x : x + w] == i)
 
@@ -103,6 +108,7 @@ def test_gutter_guarantee(padding, align, K, partial):
         mips = [filled.astype(np.float64)]
         for _ in range(K):
             mips.append(downsample_box(mips[-1]))
+        sample_levels = [k for k in range(1, K + 1) if 1.5 * 2**k <= padding]
 
         for i, x, y, w, h, colour in charts:
             cov = chart_mask(covered, chart_id, i, x, y, w, h)
@@ -110,6 +116,15 @@ def test_gutter_guarantee(padding, align, K, partial):
             u, v = lookup_points(cov, x, y)
             got = bilinear(filled, u, v)
             np.testing.assert_allclose(got, np.broadcast_to(colour, got.shape), atol=1e-6)
+            # (a') the same lookups in mip level k, for 1.5 * 2^k <= padding
+            for k in sample_levels:
+                got = bilinear_at_level(mips, k, u, v)
+                np.testing.assert_allclose(
+                    got,
+                    np.broadcast_to(colour, got.shape),
+                    atol=1e-6,
+                    err_msg=f"chart {i} bleeds in bilinear lookups at mip level {k}",
+                )
             # (b) box-filtered mip levels 1..K: blocks holding chart texels are pure
             jj, ii = np.nonzero(cov)
             for k in range(1, K + 1):
