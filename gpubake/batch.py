@@ -34,7 +34,7 @@ import struct
 import sys
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any, TextIO
 from urllib.parse import unquote
@@ -47,7 +47,6 @@ SCENE_SUFFIXES = (".glb", ".gltf")
 # not settable per scene / per job).
 _RUNTIME_FIELDS = ("quiet", "gl_backend", "device")
 _RUNTIME_LAYOUT_FIELDS = ("workers", "xatlas_timeout_s")
-_LAYOUT_KEYS = ("atlas_size", "texel_size", "padding", "texture_density")
 
 
 # ---------------------------------------------------------------- cheap glTF parse
@@ -198,40 +197,52 @@ def preflight(path: str | os.PathLike, strict: bool = True) -> Preflight:
 def apply_overrides(base, overrides: dict[str, Any] | None):
     """``BakeOptions`` with per-scene/per-job overrides (names as in :mod:`gpubake.batch`).
 
-    Raises :class:`OptionError` for an unknown name or a value of the wrong kind.
+    Names are BakeOptions fields, or fields of its nested option groups
+    (``layout``: atlas_size, texel_size, padding, texture_density; any other
+    group's fields likewise, also as ``group.field``). Raises
+    :class:`OptionError` for an unknown name or a value of the wrong kind.
     """
-    from .layout import LayoutOptions
     from .pipeline import BakeOptions
 
     if not overrides:
         return base
     if not isinstance(overrides, dict):
         raise OptionError(f"options must be an object of name: value, got {overrides!r}")
-    top: dict[str, Any] = {}
-    lay: dict[str, Any] = {}
     types = {f.name: f.type for f in fields(BakeOptions)}
-    layout_types = {f.name: f.type for f in fields(LayoutOptions)}
-    bake_fields = set(types) - set(_RUNTIME_FIELDS) - {"layout"}
+    groups = {n: getattr(base, n) for n in types if is_dataclass(getattr(base, n))}
+    sub: dict[str, tuple[str, Any]] = {}  # field name -> (group, annotation)
+    for g, obj in groups.items():
+        for f in fields(obj):
+            if g == "layout" and f.name in _RUNTIME_LAYOUT_FIELDS:
+                continue
+            sub.setdefault(f.name, (g, f.type))
+            sub.setdefault(f"{g}.{f.name}", (g, f.type))
+    plain = set(types) - set(_RUNTIME_FIELDS) - set(groups)
+    top: dict[str, Any] = {}
+    nested: dict[str, dict[str, Any]] = {g: {} for g in groups}
     for raw, value in overrides.items():
         name = str(raw).strip().replace("-", "_")
         if name in ("format", "formats"):
             top["formats"] = _formats_value(value)
-        elif name in _LAYOUT_KEYS:
-            lay[name] = _typed(name, value, layout_types[name])
         elif name in ("no_texture_density", "no_collision"):
             flag = _typed(name, value, "bool")
             key = name[3:]
-            if key in _LAYOUT_KEYS:
-                lay[key] = not flag
+            if key in sub:
+                nested[sub[key][0]][key] = not flag
             else:
                 top[key] = not flag
-        elif name in bake_fields:
+        elif name in plain:
             top[name] = _typed(name, value, types[name])
+        elif name in sub:
+            g, ann = sub[name]
+            nested[g][name.rpartition(".")[2]] = _typed(name, value, ann)
         else:
-            known = sorted({*bake_fields, *_LAYOUT_KEYS, "format"} - {"formats"})
+            known = sorted({*plain, *(k for k in sub if "." not in k), "format"} - {"formats"})
             raise OptionError(f"unknown option {raw!r}; known: {', '.join(known)}")
-    layout = replace(base.layout, **lay) if lay else base.layout
-    opts = replace(base, layout=layout, **top)
+    for g, changes in nested.items():
+        if changes:
+            top[g] = replace(groups[g], **changes)
+    opts = replace(base, **top)
     _check_options(opts)
     return opts
 
@@ -386,9 +397,9 @@ def run_bake(scene: str | os.PathLike, outdir: str | os.PathLike, opts,
     """:func:`gpubake.pipeline.bake` with the hooks batch/service/Dask use.
 
     page_baker: a callable ``(page, size, FaceData, first_face) -> BakedPage``; if
-    it has ``prepare(scene, layout, opts)``, that is called once before the first
-    page (limits, submitting pages to a cluster). progress: ``(stage, done,
-    total)`` instead of the stderr bars.
+    it has ``prepare(scene, layout)``, that is called before the pages of each
+    layout are baked (limits, submitting pages to a cluster). progress:
+    ``(stage, done, total)`` instead of the stderr bars.
     """
     from . import pipeline
 
@@ -400,14 +411,9 @@ def run_bake(scene: str | os.PathLike, outdir: str | os.PathLike, opts,
     if page_baker is not None:
         kwargs["page_baker"] = page_baker
         prepare = getattr(page_baker, "prepare", None)
-        if prepare is not None and not _pipeline_calls_prepare():
-            orig = pipeline._bake_into
-
-            def bake_into(scene_, layout, *a, **k):
-                prepare(scene_, layout, opts)
-                return orig(scene_, layout, *a, **k)
-
-            patches.append(("_bake_into", bake_into))
+        target = "_bake_pages" if hasattr(pipeline, "_bake_pages") else "_bake_into"
+        if prepare is not None and not _calls_prepare(getattr(pipeline, target)):
+            patches.append((target, _preparing(getattr(pipeline, target), prepare)))
     if progress is not None:
         if "progress" in params:
             kwargs["progress"] = progress
@@ -423,13 +429,27 @@ def run_bake(scene: str | os.PathLike, outdir: str | os.PathLike, opts,
             setattr(pipeline, name, value)
 
 
-def _pipeline_calls_prepare() -> bool:
-    from . import pipeline
-
+def _calls_prepare(fn) -> bool:
     try:
-        return "prepare" in inspect.getsource(pipeline._bake_into)
+        return "prepare" in inspect.getsource(fn)
     except (OSError, TypeError):
         return False
+
+
+def _preparing(fn, prepare):
+    """``fn`` (a pipeline function taking a Scene and a Layout) calling
+    ``prepare(scene, layout)`` first -- until the pipeline calls it itself."""
+    from .stages import Layout, Scene
+
+    def wrapper(*args, **kwargs):
+        vals = [*args, *kwargs.values()]
+        scene = next((v for v in vals if isinstance(v, Scene)), None)
+        layout = next((v for v in vals if isinstance(v, Layout)), None)
+        if scene is not None and layout is not None:
+            prepare(scene, layout)
+        return fn(*args, **kwargs)
+
+    return wrapper
 
 
 # ---------------------------------------------------------------- jobs

@@ -42,6 +42,11 @@ _GL_LOCK = threading.Lock()
 _GL_POOL: cf.ThreadPoolExecutor | None = None
 _BAKERS: dict[str, Any] = {}  # scene token -> GLBaker (the last few scenes)
 _MAX_BAKERS = 2
+PAGES_BAKED = [0]  # pages this worker process baked (for tests and monitoring)
+
+
+def pages_baked() -> int:
+    return PAGES_BAKED[0]
 
 
 def _gl_pool() -> cf.ThreadPoolExecutor:
@@ -98,7 +103,9 @@ def _page_task(shading: _SceneShading, index: int, size: tuple[int, int], faces,
             while len(_BAKERS) >= _MAX_BAKERS:
                 _BAKERS.pop(next(iter(_BAKERS)))
             _BAKERS[shading.token] = baker
-        return baker.bake_page(index, size, faces, first_face)
+        page = baker.bake_page(index, size, faces, first_face)
+        PAGES_BAKED[0] += 1
+        return page
 
     return in_gl_thread(work)
 
@@ -164,14 +171,16 @@ def _scene_task(payload: dict) -> dict:
 
 # ---------------------------------------------------------------- client side
 def connect(address: str):
-    """A ``distributed.Client`` for ``address`` (clear errors when Dask is missing/down)."""
+    """A ``distributed.Client`` for ``address`` (clear errors when Dask is missing/down;
+    $GPUBAKE_DASK_TIMEOUT seconds to connect, default 30)."""
     try:
         from distributed import Client
     except ImportError:
         raise OptionError("--dask needs the 'distributed' package: "
                           "pip install 'gpubake[dask]'") from None
+    timeout = float(os.environ.get("GPUBAKE_DASK_TIMEOUT", "30"))
     try:
-        return Client(address, timeout=30)
+        return Client(address, timeout=timeout)
     except (OSError, TimeoutError) as exc:
         raise OptionError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
 
@@ -179,18 +188,24 @@ def connect(address: str):
 class DaskPageBaker:
     """A pipeline ``page_baker`` that bakes the pages on Dask workers.
 
-    ``prepare(scene, layout, opts)`` scatters the materials and textures to the
-    workers and submits the first pages; each call returns page ``index``,
-    keeping ``window`` pages in flight.
+    ``prepare(scene, layout)`` (called before the pages of each layout are baked)
+    scatters the materials and textures to the workers once per scene and submits
+    the layout's first pages; each call returns its page, keeping ``window``
+    pages in flight. A call for a page that was not prefetched is submitted as is.
     """
 
     def __init__(self, client, opts, window: int | None = None) -> None:
         self.client = client
         self.opts = opts
-        nworkers = max(len(client.scheduler_info().get("workers", {})), 1)
-        self.window = window or 2 * nworkers
-        self.renderer = f"dask ({nworkers} workers)"
-        self._futures: dict[int, Any] = {}
+        info = client.run(_worker_renderer, opts.gl_backend, opts.device)
+        bad = {w: r for w, r in info.items() if r.startswith("error:")}
+        if bad or not info:
+            raise GLUnavailableError("Dask workers have no OpenGL context: " + ("; ".join(
+                f"{w}: {r}" for w, r in bad.items()) if bad else "no workers"))
+        self.workers = len(info)
+        self.renderer = f"dask ({len(info)} workers): " + "; ".join(sorted(set(info.values())))
+        self.window = window or 2 * self.workers
+        self._futures: dict[int, tuple[tuple, Any]] = {}
         self._scene = None
         self._layout = None
         self._shading = None
@@ -199,51 +214,52 @@ class DaskPageBaker:
     def prepare(self, scene, layout, opts=None) -> None:
         if self._layout is layout:
             return  # already prepared (idempotent)
-        self._scene, self._layout = scene, layout
-        info = self.client.run(_worker_renderer, self.opts.gl_backend, self.opts.device)
-        bad = {w: r for w, r in info.items() if r.startswith("error:")}
-        if bad or not info:
-            raise GLUnavailableError("Dask workers have no OpenGL context: " + "; ".join(
-                f"{w}: {r}" for w, r in bad.items()) if bad else "no Dask workers")
-        self.renderer = (f"dask ({len(info)} workers): "
-                         + "; ".join(sorted(set(info.values()))))
-        shading = _SceneShading(uuid.uuid4().hex, scene.materials, scene.textures)
-        self._shading = self.client.scatter(shading, broadcast=True, hash=False)
+        if self._scene is not scene:
+            shading = _SceneShading(uuid.uuid4().hex, scene.materials, scene.textures)
+            self._shading = self.client.scatter(shading, broadcast=True, hash=False)
+            self._scene = scene
+        self.close()
+        self._layout = layout
         self._next = 0
-        self._fill(0)
+        self._fill()
 
-    def _submit(self, p: int) -> None:
+    def _submit(self, p: int, size, faces, first_face: int):
+        return self.client.submit(
+            _page_task, self._shading, p, size, faces, first_face, self.opts.gl_backend,
+            self.opts.device, key=f"gpubake-page-{uuid.uuid4().hex}", pure=False, priority=-p)
+
+    def _fill(self) -> None:
         from .layout import face_data, page_faces
 
         layout = self._layout
-        sl = page_faces(layout, p)
-        faces = face_data(self._scene, layout, sl)
-        size = tuple(int(v) for v in layout.page_sizes[p])
-        self._futures[p] = self.client.submit(
-            _page_task, self._shading, p, size, faces, sl.start, self.opts.gl_backend,
-            self.opts.device, key=f"gpubake-page-{uuid.uuid4().hex}", pure=False, priority=-p)
-
-    def _fill(self, p: int) -> None:
-        n = self._layout.page_count
-        self._next = max(self._next, p)
-        while self._next < n and len(self._futures) < self.window:
-            if self._next not in self._futures:
-                self._submit(self._next)
+        while self._next < layout.page_count and len(self._futures) < self.window:
+            p = self._next
+            sl = page_faces(layout, p)
+            faces = face_data(self._scene, layout, sl)
+            size = tuple(int(v) for v in layout.page_sizes[p])
+            sig = (size, sl.start, int(faces.xy.shape[0]))
+            self._futures[p] = (sig, self._submit(p, size, faces, sl.start))
             self._next += 1
 
     def __call__(self, index: int, size, faces, first_face: int):
-        if self._layout is None:
+        if self._shading is None:
             raise RuntimeError("DaskPageBaker.prepare(scene, layout) was not called")
-        if index not in self._futures:
-            self._submit(index)
-        fut = self._futures.pop(index)
-        self._fill(index + 1)
+        sig = (tuple(int(v) for v in size), int(first_face), int(faces.xy.shape[0]))
+        got = self._futures.pop(index, None)
+        if got is not None and got[0] == sig:
+            fut = got[1]
+        else:  # not the page that was prefetched: bake exactly what was asked
+            if got is not None:
+                got[1].cancel()
+            fut = self._submit(index, tuple(size), faces, first_face)
+        if self._layout is not None:
+            self._fill()
         page = fut.result()
         fut.release()
         return page
 
     def close(self) -> None:
-        for f in self._futures.values():
+        for _sig, f in self._futures.values():
             f.cancel()
         self._futures.clear()
 

@@ -22,6 +22,7 @@ import logging
 import os
 import re
 import shutil
+import signal
 import stat
 import uuid
 import zipfile
@@ -519,6 +520,11 @@ def serve(cfg: ServiceConfig, host: str = "127.0.0.1", port: int = 8000,
     if cfg.token is None:
         log.warning("running WITHOUT authentication (--insecure-local) on %s", host)
     app = create_app(cfg)
+
+    def stopped(signum, frame):  # uvicorn re-raises SIGTERM after its graceful shutdown
+        raise SystemExit(0)
+
+    signal.signal(signal.SIGTERM, stopped)
     try:
         uvicorn.run(app, host=host, port=port, log_level=log_level, server_header=False,
                     limit_concurrency=256, timeout_keep_alive=10)

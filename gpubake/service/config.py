@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import ipaddress
 import os
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -122,7 +122,10 @@ def job_options(cfg: ServiceConfig, overrides: dict | None):
     from ..pipeline import BakeOptions
 
     base = BakeOptions(gl_backend=cfg.gl_backend, device=cfg.device, quiet=True)
-    opts = apply_overrides(apply_overrides(base, cfg.defaults), overrides or {})
+    base = apply_overrides(base, cfg.defaults)
+    if base.layout.atlas_size > cfg.max_atlas_size:  # the default page fits the limit
+        base = replace(base, layout=replace(base.layout, atlas_size=cfg.max_atlas_size))
+    opts = apply_overrides(base, overrides or {})
     if getattr(opts, "false_color", None) not in (None, "generated"):
         raise LimitError("false_color: tables from files are not accepted here; use "
                          "\"generated\" with fc_max, fc_steps, fc_log, fc_palette")

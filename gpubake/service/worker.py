@@ -114,18 +114,24 @@ def zip_output(out: Path, dest: Path) -> list[str]:
 
 
 class LimitedBaker:
-    """A pipeline ``page_baker``: checks the job's limits once the layout is known,
-    then bakes with this worker's context (:func:`gpubake.pipeline.make_baker`)."""
+    """A pipeline ``page_baker``: checks the job's limits when a layout is known
+    (``prepare``), then bakes with this worker's context
+    (:func:`gpubake.pipeline.make_baker`)."""
 
     def __init__(self, cfg: ServiceConfig, opts) -> None:
         self.cfg = cfg
         self.opts = opts
-        self.renderer = "pending"
+        if opts.backend == "reference":
+            self.renderer = "numpy-reference (float64)"
+        else:
+            from ..gl.context import get_context, renderer_string
+
+            self.renderer = renderer_string(get_context(opts.gl_backend, opts.device))
         self._bake = None
-        self._layout = None
+        self._layouts: set[int] = set()
 
     def prepare(self, scene, layout, opts=None) -> None:
-        if self._layout is layout:
+        if id(layout) in self._layouts:
             return
         if scene.triangle_count > self.cfg.max_triangles:
             raise LimitError(f"the scene has {scene.triangle_count:,} triangles; this service "
@@ -134,12 +140,15 @@ class LimitedBaker:
             raise LimitError(f"the layout needs {layout.page_count} atlas pages; this service "
                              f"allows at most {self.cfg.max_pages} (raise atlas_size or "
                              "texel_size)")
-        from ..pipeline import make_baker
+        if self._bake is None:
+            from ..pipeline import make_baker
 
-        self._bake, self.renderer = make_baker(scene, self.opts)
-        self._layout = layout
+            self._bake, _ = make_baker(scene, self.opts)
+        self._layouts.add(id(layout))
 
     def __call__(self, index, size, faces, first_face):
+        if self._bake is None:
+            raise RuntimeError("LimitedBaker.prepare(scene, layout) was not called")
         return self._bake(index, size, faces, first_face)
 
 
@@ -149,15 +158,18 @@ class _Progress:
         self.job_id = job_id
         self.parent_pid = parent_pid
         self.last = 0.0
+        self.fraction = 0.0
 
     def set(self, stage: str, fraction: float, force: bool = False) -> None:
         if os.getppid() != self.parent_pid:
             os._exit(0)
+        # never backwards (minimisation bakes a second layout)
+        self.fraction = max(self.fraction, min(max(fraction, 0.0), 1.0))
         now = time.monotonic()
         if not force and now - self.last < 0.2:
             return
         self.last = now
-        if not self.store.progress(self.job_id, stage, min(max(fraction, 0.0), 1.0)):
+        if not self.store.progress(self.job_id, stage, self.fraction):
             raise _Cancelled()
 
     def __call__(self, stage: str, done: int, total: int) -> None:
@@ -210,14 +222,19 @@ def run_job(cfg: ServiceConfig, store: JobStore, job: dict, parent_pid: int) -> 
         return "failed"
 
 
+def apply_lp_num_threads(environ, suggested: int | None) -> None:
+    """llvmpipe's thread count: LP_NUM_THREADS as the user set it, else the worker's
+    share of the cores (N workers do not each start one thread per core)."""
+    if suggested and "LP_NUM_THREADS" not in environ:
+        environ["LP_NUM_THREADS"] = str(int(suggested))
+
+
 def worker_main(cfg_dict: dict, slot: int, parent_pid: int) -> None:
     """Entry point of a worker process."""
     _die_with_parent(parent_pid)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the service stops its workers itself
     cfg = ServiceConfig.from_dict(cfg_dict)
-    lp = cfg_dict.get("_lp_num_threads")
-    if lp and "LP_NUM_THREADS" not in os.environ:
-        os.environ["LP_NUM_THREADS"] = str(lp)
+    apply_lp_num_threads(os.environ, cfg_dict.get("_lp_num_threads"))
     logging.basicConfig(level=logging.INFO, format=f"gpubake worker {slot}: %(message)s")
     store = JobStore(cfg.db_path)
     pid = os.getpid()
@@ -359,10 +376,11 @@ class WorkerPool:
             if job is None:
                 continue
             if job["state"] == "running" and job["deadline"] and now > job["deadline"]:
-                self.store.finish(job_id, "failed", exit_code=LimitError.exit_code,
-                                  error=f"timed out after {job['timeout_s']:g} s")
+                # kill first, so that the job reads failed only once its folder is clean
                 self._kill(slot, f"job {job_id} timed out")
                 self._after_kill(slot, job_id)
+                self.store.finish(job_id, "failed", exit_code=LimitError.exit_code,
+                                  error=f"timed out after {job['timeout_s']:g} s")
             elif job["state"] in ("cancelled", "failed") and job["finished"] and \
                     now - job["finished"] > 2.0:
                 # the worker did not notice (a long step without progress): stop it
