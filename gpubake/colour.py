@@ -473,6 +473,11 @@ def drago(Y, stats: SceneStats, params: DragoParams = DragoParams()) -> np.ndarr
     inv_lwa, lmax, p, norm = _drago_consts(stats, params)
     yw = np.minimum(np.maximum(_y64(Y), 0.0) * inv_lwa, lmax)
     yd = norm * np.log1p(yw) / np.log(2.0 + 8.0 * np.power(yw / lmax, p))
+    # the curve's value at Lmax is exactly Ldmax/100; capping there (and returning it
+    # from Lmax on) keeps the output monotonic where rounding or the published curve's
+    # overshoot below Lmax would not
+    top = params.ldmax * 0.01 if norm > 0 else 0.0
+    yd = np.where(yw >= lmax, top, np.minimum(yd, top))
     return _out(yd, Y)
 
 
@@ -709,7 +714,8 @@ def shader_setup(op: str, stats: SceneStats, params=None) -> ShaderSetup:
         return ShaderSetup("TONEMAP_REINHARD", u)
     if op == "drago":
         inv_lwa, lmax, p, norm = _drago_consts(stats, params)
-        u.update(tm_drago_inv_lwa=inv_lwa, tm_drago_lmax=lmax, tm_drago_p=p, tm_drago_norm=norm)
+        u.update(tm_drago_inv_lwa=inv_lwa, tm_drago_lmax=lmax, tm_drago_p=p, tm_drago_norm=norm,
+                 tm_drago_top=params.ldmax * 0.01 if norm > 0 else 0.0)
         return ShaderSetup("TONEMAP_DRAGO", u)
     lut = ward_lut(stats, params)
     u.update(

@@ -34,7 +34,12 @@ from .stages import FaceData, Layout, Scene, draw_groups
 class LayoutOptions:
     atlas_size: int = 2048
     texel_size: float = 0.02  # metres per texel for untextured surfaces
-    padding: int = 4  # gutter texels between charts and at page borders
+    # Gutter texels between charts and at page borders, and the alignment of chart
+    # origins. Each mip level a viewer makes halves a gutter: padding 4 with origins on
+    # multiples of 8 keeps bilinear lookups clean at full and half resolution and every
+    # box-filtered mip block clean down to 1/8 resolution (gpubake.post.fill_gutter).
+    padding: int = 4
+    align: int = 8
     texture_density: bool = True  # textured charts get >= the texture's density
     xatlas_timeout_s: float = 60.0
     workers: int = 0  # 0 = os.cpu_count()
@@ -237,7 +242,7 @@ def make_charts(scene: Scene, opts: LayoutOptions) -> Charts:
     dens_t = triangle_density(scene, opts)
     from .pack import max_content_size
 
-    limit = max_content_size(opts.atlas_size, opts.padding)
+    limit = max_content_size(opts.atlas_size, opts.padding, opts.align)
     if limit < 4:
         raise LayoutError(f"--atlas-size {opts.atlas_size} leaves no room for --padding "
                           f"{opts.padding}")
@@ -416,7 +421,7 @@ def pack_charts(scene: Scene, charts: Charts, opts: LayoutOptions,
     from .pack import pack_rects
 
     reps = np.nonzero(is_rep)[0]
-    packing = pack_rects(cw[reps], ch[reps], opts.atlas_size, opts.padding)
+    packing = pack_rects(cw[reps], ch[reps], opts.atlas_size, opts.padding, opts.align)
     slot = np.zeros(n, np.int64)
     slot[reps] = np.arange(reps.size)
     s = slot[rep]

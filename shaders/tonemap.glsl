@@ -45,11 +45,15 @@ uniform float tm_drago_lmax;     // Lmax / Lwa
 uniform float tm_drago_p;        // log(bias) / log(0.5)
 uniform float tm_drago_norm;     // Ldmax/100 / log10(Lmax/Lwa + 1)
 
+uniform float tm_drago_top;      // Ldmax/100: the value at Lmax, a cap that keeps it monotonic
+
 float tonemap_y(float Y)
 {
     float yw = min(max(Y, 0.0) * tm_drago_inv_lwa, tm_drago_lmax);
     float d = log(2.0 + 8.0 * pow(yw / tm_drago_lmax, tm_drago_p));
-    return clamp(tm_drago_norm * log(1.0 + yw) / d, 0.0, 1.0);
+    float v = yw >= tm_drago_lmax ? tm_drago_top : min(tm_drago_norm * log(1.0 + yw) / d,
+                                                       tm_drago_top);
+    return clamp(v, 0.0, 1.0);
 }
 
 #elif defined(TONEMAP_WARD_HISTOGRAM)

@@ -46,14 +46,15 @@ def test_tonemap_shader_equals_twin(ctx, op):
     assert (got8 == want8).mean() > 0.99
 
 
-def test_false_colour_shader_equals_twin(ctx):
+@pytest.mark.parametrize("smooth", [False, True])
+def test_false_colour_shader_equals_twin(ctx, smooth):
     from gpubake.gl.colour import GLColour
 
     rng = np.random.default_rng(5)
     L = _page(rng)
-    table = falsecolor.generated_table(1e9, 10, log_decades=15)
+    table = falsecolor.generated_table(1e9, 10, log_decades=15, smooth=smooth)
     u = falsecolor.shader_setup(table)
-    defs = {"FALSECOLOR": True}
+    defs = {"FALSECOLOR": True, **({"FALSECOLOR_SMOOTH": True} if smooth else {})}
     gl = GLColour(ctx, defs, {**u, "u_y_weights": colour.y_weights("rec709")})
     got = np.round(gl.apply(L) * 255)
     Y = colour.luminance(L.astype(np.float64))
@@ -62,8 +63,10 @@ def test_false_colour_shader_equals_twin(ctx):
     # may fall into the neighbouring band
     edges = np.asarray(table._edges, np.float64)
     near = np.min(np.abs(Y[..., None] - edges) / np.maximum(edges, 1e-30), axis=-1) < 1e-6
-    bad = np.any(got != want, axis=-1)
+    bad = np.any(np.abs(got - want) > (1 if smooth else 0), axis=-1)
     assert not (bad & ~near).any()
+    if smooth:
+        return
     gl8 = GLColour(ctx, defs, {**u, "u_y_weights": colour.y_weights("rec709")}, output="round")
     got8 = gl8.apply(L)
     assert got8.dtype == np.uint8

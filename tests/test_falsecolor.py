@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -190,58 +189,3 @@ def test_builtin_font_draws_digits():
 
 
 # --------------------------------------------------------------------------- GLSL twin
-
-SHADERS = Path(__file__).resolve().parents[1] / "shaders"
-VERT = """
-void main() {
-    vec2 p = vec2((gl_VertexID << 1) & 2, gl_VertexID & 2);
-    gl_Position = vec4(p * 2.0 - 1.0, 0.0, 1.0);
-}
-"""
-FRAG = """
-uniform sampler2D src;
-out vec4 frag;
-void main() {
-    frag = vec4(falsecolor(texelFetch(src, ivec2(gl_FragCoord.xy), 0).r), 1.0);
-}
-"""
-
-
-@pytest.mark.gl
-@pytest.mark.parametrize("smooth", [False, True])
-def test_glsl_matches_numpy(table, smooth):
-    try:
-        from gpubake.gl.context import get_context
-
-        ctx = get_context()
-    except Exception as e:  # noqa: BLE001
-        pytest.skip(f"no OpenGL 4.5 context: {e}")
-    t = F.generated_table(1e4, 7, log_decades=5, smooth=True) if smooth else table
-    rng = np.random.default_rng(2)
-    W, H = 64, 8
-    y = np.exp(rng.uniform(np.log(1e-2), np.log(2e4), (H, W))).astype(np.float32)
-    y[0, :8] = [-1, np.nan, 0, 10, 100, 1000, 1e4, 9.999999]
-    u = F.shader_setup(t)
-    head = "#version 450 core\n" + ("#define FALSECOLOR_SMOOTH\n" if smooth else "")
-    prog = ctx.program(
-        vertex_shader="#version 450 core\n" + VERT,
-        fragment_shader=head + (SHADERS / "falsecolor.glsl").read_text() + FRAG,
-    )
-    for k, v in u.items():
-        if k in prog:
-            prog[k].value = v
-    tex = ctx.texture((W, H), 1, y.tobytes(), dtype="f4")
-    tex.filter = (ctx.NEAREST, ctx.NEAREST)
-    tex.use(0)
-    prog["src"].value = 0
-    fbo = ctx.simple_framebuffer((W, H), components=4)
-    fbo.use()
-    ctx.vertex_array(prog, []).render(vertices=3)
-    got = np.frombuffer(fbo.read(components=3), np.uint8).reshape(H, W, 3).astype(int)
-    want = np.round(F.false_color(y, None, t) * 255).astype(int)
-    if smooth:
-        assert np.abs(got - want).max() <= 1
-    else:
-        assert np.array_equal(got, want)  # stepped: exact colours
-    for obj in (fbo, tex, prog):
-        obj.release()
