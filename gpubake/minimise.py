@@ -75,17 +75,22 @@ def _predict(d: np.ndarray, mask: np.ndarray, k: int) -> float:
         low = fill_gutter(low.astype(np.float32), cov).astype(np.float64)
     # bilinear lookup of the low-res chart at the full-res texel centres
     jj, ii = np.nonzero(mask)
-    fy = (jj + 0.5) / k - 0.5
-    fx = (ii + 0.5) / k - 0.5
-    y0 = np.clip(np.floor(fy), 0, hb - 1).astype(int)
-    x0 = np.clip(np.floor(fx), 0, wb - 1).astype(int)
-    y1 = np.minimum(y0 + 1, hb - 1)
-    x1 = np.minimum(x0 + 1, wb - 1)
-    ty = np.clip(fy - y0, 0, 1)[:, None]
-    tx = np.clip(fx - x0, 0, 1)[:, None]
-    rec = ((1 - ty) * ((1 - tx) * low[y0, x0] + tx * low[y0, x1])
-           + ty * ((1 - tx) * low[y1, x0] + tx * low[y1, x1]))
+    rec = _bilinear(low, (ii + 0.5) / k - 0.5, (jj + 0.5) / k - 0.5)
     return float(np.abs(rec - d[jj, ii]).max(initial=0.0))
+
+
+def _bilinear(img: np.ndarray, fx: np.ndarray, fy: np.ndarray) -> np.ndarray:
+    """Bilinear lookup of (H, W, C) ``img`` at texel coordinates (fx, fy) (texel (i, j)
+    at (i, j)), clamped to the edge like a viewer's clamp-to-edge sampler: (N, C)."""
+    h, w = img.shape[:2]
+    x0 = np.clip(np.floor(fx), 0, w - 1).astype(int)
+    y0 = np.clip(np.floor(fy), 0, h - 1).astype(int)
+    x1 = np.minimum(x0 + 1, w - 1)
+    y1 = np.minimum(y0 + 1, h - 1)
+    tx = np.clip(fx - x0, 0, 1)[:, None]
+    ty = np.clip(fy - y0, 0, 1)[:, None]
+    return ((1 - ty) * ((1 - tx) * img[y0, x0] + tx * img[y0, x1])
+            + ty * ((1 - tx) * img[y1, x0] + tx * img[y1, x1]))
 
 
 def decide(layout: Layout, charts: Charts, pages: Callable[[int], tuple[np.ndarray, np.ndarray]],
@@ -175,14 +180,6 @@ def verify(full: Layout, final: Layout, charts: Charts,
             s = float(final.chart_scale[c])
             fx = (ii + 0.5) * s - 0.5
             fy = (jj + 0.5) * s - 0.5
-        h, w = m_n.shape
-        x0 = np.clip(np.floor(fx), 0, w - 1).astype(int)
-        y0 = np.clip(np.floor(fy), 0, h - 1).astype(int)
-        x1 = np.minimum(x0 + 1, w - 1)
-        y1 = np.minimum(y0 + 1, h - 1)
-        tx = np.clip(fx - x0, 0, 1)[:, None]
-        ty = np.clip(fy - y0, 0, 1)[:, None]
-        rec = ((1 - ty) * ((1 - tx) * d_n[y0, x0] + tx * d_n[y0, x1])
-               + ty * ((1 - tx) * d_n[y1, x0] + tx * d_n[y1, x1]))
+        rec = _bilinear(d_n, fx, fy)
         err[c] = float(np.abs(rec - d_f[jj, ii]).max())
     return err[final.chart_rep]
