@@ -45,8 +45,23 @@ def _add_bake_options(p: argparse.ArgumentParser) -> None:
                    help="do not raise textured charts to their texture's density")
     p.add_argument("--tonemap", default="reinhard",
                    choices=["reinhard", "exposure", "drago", "ward-histogram"])
-    p.add_argument("--exposure", type=_positive(float), default=None,
-                   help="manual scale for --tonemap exposure (default: Ward 1994 automatic)")
+    tm = p.add_argument_group("tone-mapping parameters")
+    tm.add_argument("--exposure", type=_positive(float), default=None,
+                    help="exposure: manual scale, 1/(cd/m2) (default: Ward 1994 automatic)")
+    tm.add_argument("--key", type=_positive(float), default=None,
+                    help="reinhard: key value a (default 0.18)")
+    tm.add_argument("--white", type=_positive(float), default=None,
+                    help="reinhard: world luminance mapped to white, cd/m2 (default: the "
+                         "scene maximum)")
+    tm.add_argument("--bias", type=_positive(float), default=None,
+                    help="drago: bias (default 0.85)")
+    tm.add_argument("--ldmax", type=_positive(float), default=None,
+                    help="exposure (automatic), drago, ward-histogram: display maximum "
+                         "luminance, cd/m2 (default 100)")
+    tm.add_argument("--lddyn", type=_positive(float), default=None,
+                    help="ward-histogram: display dynamic range (default 100)")
+    tm.add_argument("--human-contrast", action="store_true",
+                    help="ward-histogram: human contrast sensitivity ceiling (pcond -s)")
     p.add_argument("--primaries", choices=["rec709", "radiance"], default="rec709",
                    help="CIE Y weights of the RGB primaries for luminance statistics and "
                         "false colours (default rec709: 0.2126 0.7152 0.0722)")
@@ -82,6 +97,23 @@ def _add_bake_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("-q", "--quiet", action="store_true", help="no progress output")
 
 
+def _tonemap_params(a: argparse.Namespace) -> dict:
+    """The operator's parameters given on the command line (names of its dataclass)."""
+    given = {"key": a.key, "white": a.white, "bias": a.bias, "ldmax": a.ldmax,
+             "lddyn": a.lddyn, "human_contrast": a.human_contrast or None}
+    given = {k: v for k, v in given.items() if v is not None}
+    from dataclasses import fields
+
+    from .colour import default_params
+
+    allowed = {f.name for f in fields(default_params(a.tonemap))}
+    wrong = sorted(set(given) - allowed)
+    if wrong:
+        names = ", ".join("--" + w.replace("_", "-") for w in wrong)
+        raise OptionError(f"{names} do(es) not apply to --tonemap {a.tonemap}")
+    return given
+
+
 def _bake_options(a: argparse.Namespace):
     from .layout import LayoutOptions
     from .minimise import MinimiseOptions
@@ -96,6 +128,7 @@ def _bake_options(a: argparse.Namespace):
                              padding=a.padding, texture_density=not a.no_texture_density),
         backend=a.backend, gl_backend=a.gl_backend, device=a.device, formats=a.format,
         tonemap=a.tonemap, exposure=a.exposure, hdr=a.hdr, primaries=a.primaries,
+        tonemap_params=_tonemap_params(a),
         false_color=a.false_color or ("generated" if a.fc_max is not None else None),
         fc_max=a.fc_max, fc_steps=a.fc_steps, fc_log=a.fc_log, fc_palette=a.fc_palette,
         fc_smooth=a.fc_smooth, fc_contours=a.fc_contours, check=a.check, gzip=a.gzip,

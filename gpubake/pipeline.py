@@ -35,6 +35,7 @@ class BakeOptions:
     formats: tuple[str, ...] = ("vrml",)
     tonemap: str = "reinhard"
     exposure: float | None = None
+    tonemap_params: dict = field(default_factory=dict)  # operator parameters by name
     primaries: str = "rec709"  # CIE Y weights: "rec709" or "radiance"
     false_color: str | None = None  # table file (JSON/CSV), or "generated" for --fc-*
     fc_max: float | None = None
@@ -131,7 +132,7 @@ class Colourer:
         self.params = None
         self.gl = None
         if table is None:
-            self.params = colour.default_params(opts.tonemap)
+            self.params = replace(colour.default_params(opts.tonemap), **opts.tonemap_params)
             if opts.tonemap == "exposure" and opts.exposure is not None:
                 self.params = replace(self.params, scale=opts.exposure)
         if opts.backend == "gl":

@@ -166,3 +166,15 @@ def test_info_needs_no_gl(room_path):
     assert "9,324 triangles in 21 meshes, 7 materials" in r.stdout
     for name in ("floor", "wood", "painting", "shade", "panel"):
         assert name in r.stdout
+
+
+def test_tonemap_parameters_from_the_command_line(tmp_path, room_path, capsys):
+    out = tmp_path / "d"
+    assert main(["bake", str(room_path), "-o", str(out), "--tonemap", "drago", "--bias", "0.7",
+                 "--ldmax", "80", "--atlas-size", "512", "--texel-size", "0.1",
+                 "--no-texture-density", "-q"]) == 0
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["color"]["parameters"] == {"bias": 0.7, "ldmax": 80.0}
+    assert main(["bake", str(room_path), "-o", str(tmp_path / "x"), "--tonemap", "drago",
+                 "--key", "0.3", "-q"]) == 2
+    assert "--key" in capsys.readouterr().err and not (tmp_path / "x").exists()
