@@ -1,0 +1,110 @@
+"""Layout: the density rule, TEXCOORD_1 islands, xatlas in a worker with a fallback,
+charts fitting pages, gutters between packed charts."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+from gpubake import layout as L
+from gpubake.exchange.gltf import load_gltf
+from gpubake.synth import MaterialSpec, MeshSpec, SceneSpec, TextureSpec, quad_grid, write_scene
+
+
+def _scene(tmp_path, uv1=False, size=(1.0, 1.0), uv_repeat=2.0, tex_px=64):
+    pos, tri = quad_grid(4, 4, size)
+    e = np.full((len(pos), 3), 100.0)
+    uv0 = pos[:, :2] / np.array(size) * uv_repeat
+    u1 = pos[:, :2] / np.array(size) if uv1 else None
+    spec = SceneSpec(
+        meshes=[MeshSpec(pos, tri, e, uv0=uv0, uv1=u1, material=0, name="textured"),
+                MeshSpec(pos + [2, 0, 0], tri, e, uv1=u1, material=1, name="plain")],
+        materials=[MaterialSpec("t", texture=0, double_sided=False),
+                   MaterialSpec("p", double_sided=False)],
+        textures=[TextureSpec(np.full((tex_px, tex_px, 3), 128, np.uint8))])
+    return load_gltf(write_scene(tmp_path / "s.glb", spec))
+
+
+@pytest.mark.parametrize("uv1", [False, True])
+def test_density_rule(tmp_path, uv1):
+    s = _scene(tmp_path, uv1=uv1)
+    opts = L.LayoutOptions(texel_size=0.05, atlas_size=512)
+    lay = L.make_layout(s, opts)
+    fmat = s.material[lay.face_tri]
+    # textured: 2 repeats of 64 px over 1 m = 128 texels/m (>= 1/texel_size = 20)
+    assert np.allclose(lay.chart_density[np.unique(lay.face_chart[fmat == 0])], 128.0)
+    assert np.allclose(lay.chart_density[np.unique(lay.face_chart[fmat == 1])], 20.0)
+    # the texel footprint of the 1 m x 1 m quad matches its density
+    for m, dens in ((0, 128.0), (1, 20.0)):
+        c = np.unique(lay.face_chart[fmat == m])
+        area = lay.chart_rect[c, 2:].prod(axis=1).sum()
+        assert dens**2 <= area <= (dens + 2) ** 2 * 1.2
+    # without the rule every chart takes --texel-size
+    lay2 = L.make_layout(s, L.LayoutOptions(texel_size=0.05, atlas_size=512,
+                                            texture_density=False))
+    assert np.allclose(lay2.chart_density, 20.0)
+
+
+def test_uv1_islands_kept(tmp_path):
+    s = _scene(tmp_path, uv1=True)
+    ch = L.make_charts(s, L.LayoutOptions(texel_size=0.05))
+    assert ch.count == 2  # one TEXCOORD_1 island per object
+    lay = L.pack_charts(s, ch, L.LayoutOptions(texel_size=0.05))
+    # the island keeps its shape: face layout is a scaled copy of TEXCOORD_1
+    f = lay.face_chart == lay.face_chart[0]
+    xy = lay.face_xy[f].reshape(-1, 2).astype(float)
+    uv = s.uv1[lay.face_tri[f]].reshape(-1, 2)
+    a = np.linalg.lstsq(np.c_[uv, np.ones(len(uv))], xy, rcond=None)
+    assert a[1].max(initial=0) < 1e-6
+
+
+def test_chart_larger_than_a_page_is_capped_with_a_warning(tmp_path):
+    s = _scene(tmp_path, size=(10.0, 10.0))
+    lay = L.make_layout(s, L.LayoutOptions(texel_size=0.001, atlas_size=256))
+    assert any("density capped" in w for w in lay.warnings)
+    assert (lay.chart_rect[:, 2:] <= 256 - 2 * lay.padding).all()
+
+
+def test_xatlas_crash_falls_back_to_box_projection(tmp_path, monkeypatch):
+    s = _scene(tmp_path)
+
+    def crash(args):
+        os._exit(11)  # a segfault-like death of the worker
+
+    monkeypatch.setattr(L, "_xatlas_job", crash)
+    lay = L.make_layout(s, L.LayoutOptions(texel_size=0.05))
+    assert any("box projection" in w for w in lay.warnings)
+    assert lay.face_count == s.triangle_count
+    # every face keeps a positive lightmap area
+    xy = lay.face_xy.astype(float)
+    d1, d2 = xy[:, 1] - xy[:, 0], xy[:, 2] - xy[:, 0]
+    assert (np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) > 0).all()
+
+
+def test_packed_charts_keep_their_gutters(tmp_path, room_path):
+    s = load_gltf(room_path)
+    opts = L.LayoutOptions(texel_size=0.05, atlas_size=1024)
+    lay = L.make_layout(s, opts)
+    p = lay.padding
+    reps = lay.chart_rep == np.arange(lay.chart_rect.shape[0])
+    for page in range(lay.page_count):
+        r = lay.chart_rect[reps & (lay.chart_page == page)].astype(int)
+        w, h = lay.page_sizes[page]
+        assert (r[:, 0] >= p).all() and (r[:, 1] >= p).all()
+        assert (r[:, 0] + r[:, 2] + p <= w).all() and (r[:, 1] + r[:, 3] + p <= h).all()
+        assert (r[:, 0] % opts.align == 0).all() and (r[:, 1] % opts.align == 0).all()
+        g = np.c_[r[:, :2] - p, r[:, :2] + r[:, 2:] + p]
+        for i in range(len(g)):
+            ov = ((g[i, 0] < g[:, 2]) & (g[:, 0] < g[i, 2]) & (g[i, 1] < g[:, 3])
+                  & (g[:, 1] < g[i, 3]))
+            ov[i] = False
+            assert not ov.any()
+    # every face lies inside its chart's rectangle
+    rect = lay.chart_rect[lay.chart_rep[lay.face_chart]]
+    xy = lay.face_xy
+    assert (xy[..., 0] >= rect[:, None, 0] - 1e-3).all()
+    assert (xy[..., 0] <= rect[:, None, 0] + rect[:, None, 2] + 1e-3).all()
+    assert (xy[..., 1] >= rect[:, None, 1] - 1e-3).all()
+    assert (xy[..., 1] <= rect[:, None, 1] + rect[:, None, 3] + 1e-3).all()
