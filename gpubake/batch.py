@@ -56,28 +56,130 @@ class Preflight:
 
     files: list[Path]  # the scene file, then referenced buffers/images (resolved)
     triangles: int  # TRIANGLES-mode triangles over all node instances
+    node_instances: int = 0  # nodes the scene graph walk visits (instances counted)
+    image_sizes: list[tuple[int, int] | None] = field(default_factory=list)  # PNG/JPEG/HDR
     problems: list[str] = field(default_factory=list)  # bad references (strict=False)
 
+    @property
+    def largest_image_pixels(self) -> int:
+        return max((w * h for wh in self.image_sizes if wh for w, h in [wh]), default=0)
 
-def _gltf_json(path: Path) -> dict:
+
+def _gltf_json(path: Path) -> tuple[dict, bytes | None]:
+    """The glTF JSON and the GLB's binary chunk (None for .gltf)."""
     try:
         data = path.read_bytes()
     except OSError as exc:
         raise SceneFileError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    binchunk = None
     if data[:4] == b"glTF":
         if len(data) < 20:
             raise SceneFileError(f"{path}: truncated GLB header ({len(data)} bytes)")
         clen, ctype = struct.unpack_from("<II", data, 12)
         if ctype != 0x4E4F534A or 20 + clen > len(data):
             raise SceneFileError(f"{path}: GLB has no complete JSON chunk first")
+        off = 20 + clen
+        if off + 8 <= len(data):
+            blen, btype = struct.unpack_from("<II", data, off)
+            if btype == 0x004E4942:
+                binchunk = data[off + 8: off + 8 + blen]
         data = data[20:20 + clen]
     try:
         doc = json.loads(data.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
         raise SceneFileError(f"{path}: corrupt glTF JSON: {exc}") from None
     if not isinstance(doc, dict) or "asset" not in doc:
         raise SceneFileError(f"{path}: not a glTF document (no 'asset')")
-    return doc
+    return doc, binchunk
+
+
+_HEAD = 1 << 18  # image header bytes looked at
+
+
+def _image_dims(head: bytes) -> tuple[int, int] | None:
+    """(width, height) from a PNG, JPEG or Radiance HDR header; None if unknown."""
+    if head[:8] == b"\x89PNG\r\n\x1a\n" and len(head) >= 24:
+        return struct.unpack(">II", head[16:24])
+    if head[:2] == b"\xff\xd8":
+        i = 2
+        while i + 9 < len(head):
+            if head[i] != 0xFF:
+                i += 1
+                continue
+            marker = head[i + 1]
+            if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7 or marker == 0xFF:
+                i += 1 if marker == 0xFF else 2
+                continue
+            seg = struct.unpack(">H", head[i + 2:i + 4])[0]
+            if marker in (0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD,
+                          0xCE, 0xCF):
+                h, w = struct.unpack(">HH", head[i + 5:i + 9])
+                return w, h
+            i += 2 + seg
+        return None
+    if head[:2] == b"#?":
+        m = re.search(rb"\n[-+]Y (\d+) [-+]X (\d+)\n", head[:8192])
+        if m:
+            return int(m.group(2)), int(m.group(1))
+    return None
+
+
+def _data_uri_head(uri: str) -> bytes:
+    import base64
+    import binascii
+
+    header, _, payload = uri.partition(",")
+    try:
+        if ";base64" in header:
+            chunk = payload[:(_HEAD // 3) * 4]
+            return base64.b64decode(chunk + "=" * (-len(chunk) % 4))
+        return unquote(payload[:_HEAD]).encode("latin-1", "replace")
+    except (ValueError, binascii.Error):
+        return b""
+
+
+def _file_head(base: Path, uri: str, offset: int = 0) -> bytes:
+    try:
+        with open(_resolve(base, uri), "rb") as f:
+            f.seek(max(int(offset), 0))
+            return f.read(_HEAD)
+    except (OSError, SceneReferenceError, ValueError, TypeError):
+        return b""
+
+
+def _image_sizes(doc: dict, base: Path, binchunk: bytes | None) -> list:
+    images = doc.get("images") or []
+    views = doc.get("bufferViews") or []
+    buffers = doc.get("buffers") or []
+    out: list[tuple[int, int] | None] = []
+    for img in images if isinstance(images, list) else []:
+        head = b""
+        try:
+            uri = img.get("uri")
+            if isinstance(uri, str):
+                head = _data_uri_head(uri) if uri.startswith("data:") else _file_head(base, uri)
+            elif "bufferView" in img:
+                bv = views[img["bufferView"]]
+                off = int(bv.get("byteOffset", 0))
+                buf = buffers[bv.get("buffer", 0)]
+                buri = buf.get("uri")
+                if buri is None and binchunk is not None:
+                    head = binchunk[off:off + _HEAD]
+                elif isinstance(buri, str) and buri.startswith("data:"):
+                    import base64
+
+                    payload = buri.partition(",")[2]
+                    start = (off // 3) * 4
+                    chunk = payload[start:start + (_HEAD // 3) * 4 + 8]
+                    head = base64.b64decode(chunk + "=" * (-len(chunk) % 4))[off % 3:]
+                elif isinstance(buri, str):
+                    head = _file_head(base, buri, off)
+        except (AttributeError, IndexError, KeyError, TypeError, ValueError):
+            head = b""
+        except Exception:  # noqa: BLE001 - a malformed header is the loader's to report
+            head = b""
+        out.append(_image_dims(head) if head else None)
+    return out
 
 
 def _resolve(base: Path, uri: str) -> Path:
@@ -102,13 +204,14 @@ def _count(doc: dict, acc: Any) -> int:
         return 0
 
 
-def _triangles(doc: dict) -> int:
-    """Triangles over every node instance, by counting paths (no enumeration: a DAG
-    that references one node 2^40 times is counted, not walked)."""
+def _graph_counts(doc: dict) -> tuple[int, int]:
+    """(triangles, node instances) over the scene graph, by counting paths with an
+    iterative walk: a DAG that references one node 2^40 times, or a chain 10^6 deep,
+    is counted, not walked."""
     nodes = doc.get("nodes") or []
     meshes = doc.get("meshes") or []
     if not isinstance(nodes, list) or not isinstance(meshes, list):
-        return 0
+        return 0, 0
 
     def mesh_tris(mi: Any) -> int:
         try:
@@ -125,26 +228,37 @@ def _triangles(doc: dict) -> int:
                 n += _count(doc, (p.get("attributes") or {}).get("POSITION")) // 3
         return n
 
-    memo: dict[int, int] = {}
-    state: dict[int, int] = {}
+    def valid(ni: Any) -> bool:
+        return isinstance(ni, int) and 0 <= ni < len(nodes) and isinstance(nodes[ni], dict)
 
-    def subtree(ni: Any) -> int:
-        if not isinstance(ni, int) or not 0 <= ni < len(nodes) or not isinstance(
-                nodes[ni], dict):
-            return 0
-        if ni in memo:
-            return memo[ni]
-        if state.get(ni) == 1:
-            return 0  # a cycle: the loader rejects it
-        state[ni] = 1
-        node = nodes[ni]
-        n = mesh_tris(node["mesh"]) if "mesh" in node else 0
-        kids = node.get("children", [])
-        for c in kids if isinstance(kids, list) else []:
-            n += subtree(c)
-        state[ni] = 2
-        memo[ni] = n
-        return n
+    def kids(ni: int) -> list:
+        k = nodes[ni].get("children", [])
+        return [c for c in k if valid(c)] if isinstance(k, list) else []
+
+    memo: dict[int, tuple[int, int]] = {}
+    open_: set[int] = set()  # on the current path (a child among them is a cycle)
+
+    def walk(root: int) -> tuple[int, int]:
+        stack = [(root, False)]
+        while stack:
+            ni, done = stack.pop()
+            if ni in memo:
+                continue
+            if done:
+                tris = mesh_tris(nodes[ni]["mesh"]) if "mesh" in nodes[ni] else 0
+                count = 1
+                for c in kids(ni):
+                    t, n = memo.get(c, (0, 0))
+                    tris, count = tris + t, count + n
+                memo[ni] = (tris, count)
+                open_.discard(ni)
+                continue
+            if ni in open_:
+                continue
+            open_.add(ni)
+            stack.append((ni, True))
+            stack.extend((c, False) for c in kids(ni) if c not in memo and c not in open_)
+        return memo.get(root, (0, 0))
 
     scenes = doc.get("scenes")
     roots: Iterable[Any]
@@ -158,19 +272,24 @@ def _triangles(doc: dict) -> int:
         children = {c for n in nodes if isinstance(n, dict)
                     for c in (n.get("children") or []) if isinstance(c, int)}
         roots = [i for i in range(len(nodes)) if i not in children]
-    sys.setrecursionlimit(max(sys.getrecursionlimit(), 10000))
-    return sum(subtree(r) for r in roots)
+    tris = count = 0
+    for r in roots if isinstance(roots, list) else []:
+        if valid(r):
+            t, n = walk(r)
+            tris, count = tris + t, count + n
+    return tris, count
 
 
 def preflight(path: str | os.PathLike, strict: bool = True) -> Preflight:
-    """Parse a scene's JSON cheaply: referenced files and the triangle count.
+    """Parse a scene's JSON cheaply: referenced files, triangle and node-instance
+    counts, the pixel sizes of its PNG/JPEG/HDR images (headers only).
 
     strict: raise :class:`SceneReferenceError` for a URI that is absolute,
     escapes the scene's folder or names a missing file (the loader's rules);
     otherwise list it in ``problems`` (the bake then reports it).
     """
     path = Path(path)
-    doc = _gltf_json(path)
+    doc, binchunk = _gltf_json(path)
     base = path.parent.resolve()
     files = [path.resolve()]
     problems: list[str] = []
@@ -190,7 +309,9 @@ def preflight(path: str | os.PathLike, strict: bool = True) -> Preflight:
                 continue
             if f not in files:
                 files.append(f)
-    return Preflight(files=files, triangles=_triangles(doc), problems=problems)
+    tris, count = _graph_counts(doc)
+    return Preflight(files=files, triangles=tris, node_instances=count,
+                     image_sizes=_image_sizes(doc, base, binchunk), problems=problems)
 
 
 # ---------------------------------------------------------------- options

@@ -67,6 +67,8 @@ def register(sub) -> None:
                    help="most atlas pages a job may produce (default 64)")
     p.add_argument("--max-atlas-size", type=int, default=8192,
                    help="largest atlas_size a job may ask for (default 8192)")
+    p.add_argument("--max-texture-mpix", type=float, default=67.2,
+                   help="largest texture in megapixels, from its header (default 67.2: 8192^2)")
     p.add_argument("--job-timeout", type=float, default=3600.0,
                    help="seconds a job may run before it is killed (default 3600)")
     p.add_argument("--gl", dest="gl_backend", choices=["auto", "egl", "osmesa"],
@@ -105,8 +107,6 @@ def cmd_batch(a: argparse.Namespace) -> int:
     from .batch import load_jobs, run_batch, summary_table
     from .cli import _bake_options
 
-    if a.padding < 0:
-        raise OptionError(f"--padding must be >= 0, got {a.padding}")
     entries = load_jobs(a.jobs, a.output)
     jobs = Path(a.jobs)
     if a.report:
@@ -125,9 +125,14 @@ def cmd_batch(a: argparse.Namespace) -> int:
 
 
 def cmd_serve(a: argparse.Namespace) -> int:
-    from .service.app import ServiceConfig, serve
+    from .service.config import ServiceConfig
 
-    cfg = ServiceConfig.from_args(a)
+    cfg = ServiceConfig.from_args(a)  # refuses to start without a token first
+    try:
+        from .service.app import serve
+    except ImportError as exc:
+        raise OptionError(f"gpubake serve needs FastAPI, uvicorn and python-multipart "
+                          f"({exc.name} is missing): pip install 'gpubake[service]'") from None
     try:
         serve(cfg, host=a.host, port=a.port, log_level=a.log_level)
     except KeyboardInterrupt:

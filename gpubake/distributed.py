@@ -93,17 +93,24 @@ class _SceneShading:
 
 
 def _page_task(shading: _SceneShading, index: int, size: tuple[int, int], faces,
-               first_face: int, gl_backend: str, device: int | None):
-    def work():
-        from .gl.bake import GLBaker
+               first_face: int, opts):
+    """Bake one page with the same baker a local bake uses (pipeline.make_baker)."""
 
-        baker = _BAKERS.get(shading.token)
-        if baker is None:
-            baker = GLBaker(_context(gl_backend, device), shading.materials, shading.textures)
+    def work():
+        from types import SimpleNamespace
+
+        from .pipeline import make_baker
+
+        bake = _BAKERS.get(shading.token)
+        if bake is None:
+            if opts.backend != "reference":
+                _context(opts.gl_backend, opts.device)
+            bake, _ = make_baker(SimpleNamespace(materials=shading.materials,
+                                                 textures=shading.textures), opts)
             while len(_BAKERS) >= _MAX_BAKERS:
                 _BAKERS.pop(next(iter(_BAKERS)))
-            _BAKERS[shading.token] = baker
-        page = baker.bake_page(index, size, faces, first_face)
+            _BAKERS[shading.token] = bake
+        page = bake(index, size, faces, first_face)
         PAGES_BAKED[0] += 1
         return page
 
@@ -197,7 +204,11 @@ class DaskPageBaker:
     def __init__(self, client, opts, window: int | None = None) -> None:
         self.client = client
         self.opts = opts
-        info = client.run(_worker_renderer, opts.gl_backend, opts.device)
+        if opts.backend == "reference":
+            info = dict.fromkeys(client.scheduler_info().get("workers", {}),
+                                 "numpy-reference (float64)")
+        else:
+            info = client.run(_worker_renderer, opts.gl_backend, opts.device)
         bad = {w: r for w, r in info.items() if r.startswith("error:")}
         if bad or not info:
             raise GLUnavailableError("Dask workers have no OpenGL context: " + ("; ".join(
@@ -224,9 +235,10 @@ class DaskPageBaker:
         self._fill()
 
     def _submit(self, p: int, size, faces, first_face: int):
+        faces = self.client.scatter(faces, hash=False)  # data, not task graph
         return self.client.submit(
-            _page_task, self._shading, p, size, faces, first_face, self.opts.gl_backend,
-            self.opts.device, key=f"gpubake-page-{uuid.uuid4().hex}", pure=False, priority=-p)
+            _page_task, self._shading, p, size, faces, first_face, self.opts,
+            key=f"gpubake-page-{uuid.uuid4().hex}", pure=False, priority=-p)
 
     def _fill(self) -> None:
         from .layout import face_data, page_faces

@@ -240,3 +240,35 @@ def test_batch_json_written_atomically_and_kept_per_scene(scenes, tmp_path, gl_c
     assert doc["finished"] >= doc["started"] and doc["executor"] == "local"
     assert len(doc["scenes"]) == 4
     assert not [p for p in os.listdir(out) if p.startswith(".")]  # no temp files left
+
+
+def test_preflight_deep_chains_and_image_headers(tmp_path):
+    import struct
+    import zlib
+
+    s = make_scene(tmp_path / "s.gltf", texture=True)
+    pf = preflight(s)
+    assert pf.node_instances == 1 and pf.image_sizes == [(4, 4)]
+    doc = json.loads(s.read_text())
+    n = 200_000  # a chain deeper than any recursion limit
+    doc["nodes"] = [{"children": [i + 1]} for i in range(n)] + [{"mesh": 0}]
+    doc["scenes"] = [{"nodes": [0]}]
+    (tmp_path / "deep.gltf").write_text(json.dumps(doc))
+    pf = preflight(tmp_path / "deep.gltf")
+    assert (pf.triangles, pf.node_instances) == (18, n + 1)
+    # forged headers: a 100,000^2 PNG and a 30,000 x 20,000 JPEG in a few bytes
+    ihdr = struct.pack(">IIBBBBB", 100_000, 100_000, 8, 2, 0, 0, 0)
+    png = (b"\x89PNG\r\n\x1a\n" + struct.pack(">I", 13) + b"IHDR" + ihdr
+           + struct.pack(">I", zlib.crc32(b"IHDR" + ihdr)))
+    jpg = b"\xff\xd8\xff\xe0\x00\x10JFIF\x00\x01\x01\x00\x00\x01\x00\x01\x00\x00" \
+          b"\xff\xc0\x00\x11\x08" + struct.pack(">HH", 20_000, 30_000) + b"\x03" + bytes(9)
+    (tmp_path / "big.png").write_bytes(png)
+    import base64
+
+    doc = json.loads(s.read_text())
+    doc["images"] = [{"uri": "big.png"},
+                     {"uri": "data:image/jpeg;base64," + base64.b64encode(jpg).decode()}]
+    (tmp_path / "img.gltf").write_text(json.dumps(doc))
+    pf = preflight(tmp_path / "img.gltf")
+    assert pf.image_sizes == [(100_000, 100_000), (30_000, 20_000)]
+    assert pf.largest_image_pixels == 10**10

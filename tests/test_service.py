@@ -15,12 +15,14 @@ import signal
 import socket
 import sqlite3
 import stat
+import struct
 import subprocess
 import sys
 import threading
 import time
 import uuid
 import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -243,12 +245,7 @@ def root(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory, root):
-    gl = pytest.importorskip("gpubake.gl.context")
-    try:
-        gl.get_context()
-    except Exception as exc:  # noqa: BLE001
-        pytest.skip(f"no OpenGL context: {exc}")
+def server(tmp_path_factory, root, gl_ctx):
     srv = Server(tmp_path_factory.mktemp("svc") / "data", root, *LIMITS, workers=2)
     api = srv.start()
     yield srv, api
@@ -463,9 +460,13 @@ def test_limits(server):
     # ... and while reading a chunked body that has no Content-Length
     body, ctype = multipart({}, {"file": ("big.glb", bytes(400_000))})
     conn = http.client.HTTPConnection(HOST, srv.port, timeout=30)
-    conn.request("POST", "/jobs", body=(body[i:i + 16384] for i in range(0, len(body), 16384)),
-                 headers={"Authorization": f"Bearer {TOKEN}", "Content-Type": ctype,
-                          "Transfer-Encoding": "chunked"}, encode_chunked=True)
+    try:
+        conn.request("POST", "/jobs",
+                     body=(body[i:i + 16384] for i in range(0, len(body), 16384)),
+                     headers={"Authorization": f"Bearer {TOKEN}", "Content-Type": ctype,
+                              "Transfer-Encoding": "chunked"}, encode_chunked=True)
+    except (BrokenPipeError, ConnectionResetError):
+        pass  # the answer may come before the whole body is sent
     r = conn.getresponse()
     doc = json.loads(r.read())
     conn.close()
@@ -478,6 +479,20 @@ def test_limits(server):
     d["scenes"] = [{"nodes": [0]}]
     status, doc = api.submit(file=("dag.glb", glb_bytes(d, blob)))
     assert status == 413 and "triangles" in doc["error"]["message"]
+    d["nodes"] = [{"children": [i + 1, i + 1]} for i in range(40)] + [{}]  # no mesh at all
+    status, doc = api.submit(file=("nodes.glb", glb_bytes(d, blob)))
+    assert status == 413 and "node instances" in doc["error"]["message"], doc
+    # a texture whose header claims 100,000 x 100,000 pixels (decoding it would take 30 GB)
+    d, blob = scene_doc()
+    ihdr = struct.pack(">IIBBBBB", 100_000, 100_000, 8, 2, 0, 0, 0)
+    png = (b"\x89PNG\r\n\x1a\n" + struct.pack(">I", 13) + b"IHDR" + ihdr
+           + struct.pack(">I", zlib.crc32(b"IHDR" + ihdr)) + bytes(64))
+    d["bufferViews"].append({"buffer": 0, "byteOffset": len(blob), "byteLength": len(png)})
+    d["images"] = [{"bufferView": len(d["bufferViews"]) - 1, "mimeType": "image/png"}]
+    blob += png
+    d["buffers"][0]["byteLength"] = len(blob)
+    status, doc = api.submit(file=("bomb.glb", glb_bytes(d, blob)))
+    assert status == 413 and "100000 x 100000 pixels" in doc["error"]["message"], doc
     # pages: known once the layout is made -> the job fails
     status, job = api.submit(file=("p.glb", glb_quads(8)), options={"atlas_size": 64,
                                                                     "texel_size": 0.02})
@@ -579,30 +594,20 @@ def test_concurrent_load(server, record_property):
 
 
 # ---------------------------------------------------------------- restart
-def test_restart_with_queued_and_running_jobs(tmp_path, root):
-    gl = pytest.importorskip("gpubake.gl.context")
-    try:
-        gl.get_context()
-    except Exception as exc:  # noqa: BLE001
-        pytest.skip(f"no OpenGL context: {exc}")
+def test_restart_with_queued_and_running_jobs(tmp_path, root, gl_ctx):
     srv = Server(tmp_path / "data", root, *LIMITS, workers=1)
     api = srv.start()
     try:
         status, first = api.submit(file=("first.glb", glb()), options=FAST)
         assert api.wait(first["id"])["state"] == "done"
         zip_before = api.call("GET", f"/jobs/{first['id']}/result")[1]
-        slow_opts = {"backend": "reference", "atlas_size": 512, "texel_size": 0.0025}
+        slow_opts = SLOW
         ids = [api.submit(file=("slow.glb", glb(40)), options=slow_opts)[1]["id"]]
         ids += [api.submit(file=(f"q{i}.glb", glb(3, 50.0 + i)), options=FAST)[1]["id"]
                 for i in range(3)]
         assert api.wait(ids[0], states=("running", "done"))["state"] == "running"
         pids = srv.pids()
         assert len(pids) >= 2  # the service and its worker
-        # a second service on the same data folder is refused
-        r = subprocess.run(Server(srv.data, None).cmd(free_port()),
-                           env={**os.environ, "GPUBAKE_TOKEN": TOKEN}, capture_output=True,
-                           text=True, timeout=60)
-        assert r.returncode == 2 and "another gpubake serve" in r.stderr
         srv.stop(signal.SIGKILL)
         t = time.monotonic()
         while [p for p in pids if Path(f"/proc/{p}").exists()] and time.monotonic() - t < 10:
@@ -614,6 +619,11 @@ def test_restart_with_queued_and_running_jobs(tmp_path, root):
         assert states[ids[0]] == "running" and {states[i] for i in ids[1:]} == {"queued"}
 
         api = srv.start()
+        # a second service on the same data folder is refused
+        r = subprocess.run(Server(srv.data, None).cmd(free_port()),
+                           env={**os.environ, "GPUBAKE_TOKEN": TOKEN}, capture_output=True,
+                           text=True, timeout=60)
+        assert r.returncode == 2 and "another gpubake serve" in r.stderr
         jobs = [api.wait(i, timeout=60) for i in ids]
         assert [j["state"] for j in jobs] == ["done"] * 4, jobs
         assert jobs[0]["attempts"] == 2  # resumed after the kill

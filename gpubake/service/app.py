@@ -157,24 +157,38 @@ class BodyLimit:
                     return await _send_json(send, 413, message)
         seen = 0
         over = False
+        more = True
         replaced = False
 
         async def limited_receive():
-            nonlocal seen, over
+            nonlocal seen, over, more
             msg = await receive()
             if msg["type"] == "http.request":
                 seen += len(msg.get("body", b""))
+                more = bool(msg.get("more_body"))
                 if seen > self.max_bytes:
                     over = True
                     raise ApiError(413, message)
             return msg
 
+        async def refuse():
+            # read (and drop) a bounded rest of the body first, so that a client still
+            # sending gets the answer instead of a reset connection
+            nonlocal replaced, more
+            replaced = True
+            drained = 0
+            while more and drained <= self.max_bytes:
+                msg = await receive()
+                if msg["type"] != "http.request":
+                    break
+                drained += len(msg.get("body", b""))
+                more = bool(msg.get("more_body"))
+            await _send_json(send, 413, message)
+
         async def guarded_send(msg):
-            nonlocal replaced
             if over:
                 if not replaced:
-                    replaced = True
-                    await _send_json(send, 413, message)
+                    await refuse()
                 return
             await send(msg)
 
@@ -182,8 +196,7 @@ class BodyLimit:
             await self.app(scope, limited_receive, guarded_send)
         except ApiError:
             if over and not replaced:
-                replaced = True
-                await _send_json(send, 413, message)
+                await refuse()
             elif not over:
                 raise
 
@@ -437,6 +450,15 @@ def create_app(cfg: ServiceConfig, start_workers: bool = True) -> FastAPI:
         if pf.triangles > cfg.max_triangles:
             raise ApiError(413, f"the scene has {pf.triangles:,} triangles; this service "
                                 f"accepts at most {cfg.max_triangles:,}", LimitError.exit_code)
+        if pf.node_instances > cfg.max_node_instances:
+            raise ApiError(413, f"the scene graph has {pf.node_instances:,} node instances; "
+                                f"this service accepts at most {cfg.max_node_instances:,}",
+                           LimitError.exit_code)
+        for i, wh in enumerate(pf.image_sizes):
+            if wh and wh[0] * wh[1] > cfg.max_texture_pixels:
+                raise ApiError(413, f"image {i} is {wh[0]} x {wh[1]} pixels; this service "
+                                    f"accepts at most {cfg.max_texture_pixels:,} pixels",
+                               LimitError.exit_code)
 
     @app.get("/jobs", response_model=JobList, tags=["jobs"], dependencies=[Depends(auth)])
     def list_jobs(state: Annotated[str | None, Query(description=", ".join(STATES))] = None,
@@ -471,10 +493,9 @@ def create_app(cfg: ServiceConfig, start_workers: bool = True) -> FastAPI:
               dependencies=[Depends(auth)],
               responses={404: {"model": ErrorResponse}, 409: {"model": ErrorResponse}})
     def cancel(job_id: str) -> dict:
-        row = get_job(job_id)
+        get_job(job_id)
         if not store.cancel(job_id):
             raise ApiError(409, f"job {job_id} is already {store.get(job_id)['state']}")
-        del row
         return _job_json(store.get(job_id))
 
     @app.delete("/jobs/{job_id}", status_code=204, tags=["jobs"], dependencies=[Depends(auth)],

@@ -29,6 +29,8 @@ class ServiceConfig:
     max_triangles: int = 5_000_000
     max_pages: int = 64
     max_atlas_size: int = 8192
+    max_texture_pixels: int = 8192 * 8192  # largest PNG/JPEG/HDR texture (header checked)
+    max_node_instances: int = 1_000_000  # scene-graph nodes the loader would visit
     job_timeout_s: float = 3600.0
     max_active_jobs: int = 1000  # queued + running; more submissions get 429
     max_attempts: int = 2  # a job whose worker process dies is retried once
@@ -60,7 +62,7 @@ class ServiceConfig:
         if a.workers < 1:
             raise OptionError(f"--workers must be >= 1, got {a.workers}")
         for name in ("max_upload_mb", "max_triangles", "max_pages", "max_atlas_size",
-                     "job_timeout"):
+                     "max_texture_mpix", "job_timeout"):
             if not getattr(a, name) > 0:
                 raise OptionError(f"--{name.replace('_', '-')} must be > 0")
         root = None
@@ -72,6 +74,7 @@ class ServiceConfig:
                    workers=a.workers, max_upload_bytes=int(a.max_upload_mb * (1 << 20)),
                    max_triangles=a.max_triangles, max_pages=a.max_pages,
                    max_atlas_size=a.max_atlas_size, job_timeout_s=a.job_timeout,
+                   max_texture_pixels=int(a.max_texture_mpix * 1e6),
                    gl_backend=a.gl_backend, device=a.device)
 
     def to_dict(self) -> dict:
