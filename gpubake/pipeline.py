@@ -236,8 +236,25 @@ def _export(scene: Scene, layout: Layout, files: tuple[str, ...], stage_dir: Pat
 
 
 # ---------------------------------------------------------------- output folder
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 def _stage_dir(outdir: Path) -> Path:
+    """A fresh temporary folder beside ``outdir``; leftovers of killed bakes
+    (``.NAME.partial-PID`` / ``.NAME.old-PID`` of dead processes) are removed."""
     outdir.parent.mkdir(parents=True, exist_ok=True)
+    for kind in ("partial", "old"):
+        for left in outdir.parent.glob(f".{outdir.name}.{kind}-*"):
+            pid = left.name.rsplit("-", 1)[-1]
+            if pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
+                shutil.rmtree(left, ignore_errors=True)
     tmp = outdir.parent / f".{outdir.name}.partial-{os.getpid()}"
     if tmp.exists():
         shutil.rmtree(tmp)
@@ -245,10 +262,28 @@ def _stage_dir(outdir: Path) -> Path:
     return tmp
 
 
+def _exchange(a: Path, b: Path) -> bool:
+    """Atomically swap two paths (Linux renameat2 RENAME_EXCHANGE); False if unsupported."""
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        fn = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    return fn(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0
+
+
 def _commit_dir(tmp: Path, outdir: Path) -> None:
-    """Move the finished folder into place; the previous output stays complete until then."""
+    """Move the finished folder into place. Where the kernel can swap two folders in one
+    step the output path always holds a complete output (the previous one, then the new
+    one); elsewhere there is a moment with none, never a mix."""
     if outdir.exists():
         old = outdir.parent / f".{outdir.name}.old-{os.getpid()}"
+        if _exchange(tmp, outdir):
+            shutil.rmtree(tmp, ignore_errors=True)  # tmp now holds the previous output
+            return
         os.replace(outdir, old)
         os.replace(tmp, outdir)
         shutil.rmtree(old, ignore_errors=True)
@@ -259,15 +294,17 @@ def _commit_dir(tmp: Path, outdir: Path) -> None:
 # ---------------------------------------------------------------- main entry
 def bake(scene_path: str | os.PathLike, outdir: str | os.PathLike,
          opts: BakeOptions = BakeOptions(), extra_report: dict | None = None,
-         page_baker=None) -> dict:
+         page_baker=None, progress=None) -> dict:
     """Bake a scene into ``outdir``; returns the report (also written as report.json).
 
     extra_report: entries merged into report.json (e.g. a batch's input hash), written
     before the folder is renamed into place. page_baker: optional replacement of
     :func:`make_baker`'s callable, ``(page, size, FaceData, first_face) -> BakedPage``
-    (used to bake pages elsewhere, e.g. on Dask workers).
+    (used to bake pages elsewhere, e.g. on Dask workers; an optional
+    ``page_baker.prepare(scene, layout)`` is called before each layout's pages).
+    progress: ``(stage, done, total)`` callback (default: bars on stderr unless quiet).
     """
-    progress = Progress(opts.quiet)
+    progress = progress or Progress(opts.quiet)
     timings: dict[str, float] = {}
     t_all = time.perf_counter()
 
@@ -312,6 +349,9 @@ def _bake_pages(scene, layout, bake_page, folder: Path, progress, check=None,
     """Bake every page of ``layout`` into ``folder`` (float pages spilled to disk);
     returns the covered-texel count of each page."""
     folder.mkdir(exist_ok=True)
+    prepare = getattr(bake_page, "prepare", None)
+    if prepare is not None:
+        prepare(scene, layout)
     cover = []
     for p in range(layout.page_count):
         sl = page_faces(layout, p)

@@ -178,3 +178,20 @@ def test_tonemap_parameters_from_the_command_line(tmp_path, room_path, capsys):
     assert main(["bake", str(room_path), "-o", str(tmp_path / "x"), "--tonemap", "drago",
                  "--key", "0.3", "-q"]) == 2
     assert "--key" in capsys.readouterr().err and not (tmp_path / "x").exists()
+
+
+def test_rebake_replaces_output_and_clears_leftovers(tmp_path):
+    from gpubake.synth import MaterialSpec, MeshSpec, SceneSpec, quad_grid, write_scene
+
+    pos, tri = quad_grid(2, 2, (1.0, 1.0))
+    scene = write_scene(tmp_path / "q.glb", SceneSpec(
+        meshes=[MeshSpec(pos, tri, np.full((len(pos), 3), 10.0), name="q")],
+        materials=[MaterialSpec("m")]))
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "stale.txt").write_text("from an older bake")
+    dead = tmp_path / ".o.partial-999999999"  # a killed bake's temporary folder
+    dead.mkdir()
+    assert main(["bake", str(scene), "-o", str(out), "-q", "--texel-size", "0.1"]) == 0
+    assert not (out / "stale.txt").exists() and (out / "report.json").is_file()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["o", "q.glb"]

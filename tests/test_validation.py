@@ -203,3 +203,16 @@ def test_data_uri_and_glb_equivalent(tmp_path):
     for s in (b, c):
         np.testing.assert_array_equal(a.positions, s.positions)
         np.testing.assert_array_equal(a.textures[0].pixels, s.textures[0].pixels)
+
+
+def test_node_instance_explosion_is_refused(tmp_path, capsys):
+    """A tiny file whose node graph shares children (2^40 instances) fails fast."""
+    doc, blob = build_gltf(_spec())
+    nodes = doc["nodes"]
+    base = len(nodes)
+    # node base+k has two references to node base+k+1; the last one holds mesh 0
+    for k in range(40):
+        nodes.append({"children": [base + k + 1, base + k + 1]})
+    nodes.append({"mesh": 0})
+    doc["scenes"][0]["nodes"] = [base]
+    _run_bad(tmp_path, _write(tmp_path, doc, blob), 5, ["node graph", "instances"], capsys)

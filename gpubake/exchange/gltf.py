@@ -43,6 +43,7 @@ _COMPONENT = {
 }
 _NCOMP = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
 _NORM_DIV = {5120: 127.0, 5121: 255.0, 5122: 32767.0, 5123: 65535.0}
+MAX_NODE_INSTANCES = 1_000_000  # node visits when flattening (a shared node counts per parent)
 
 
 @dataclass
@@ -239,6 +240,10 @@ def _walk_nodes(doc: _Doc) -> list[tuple[int, np.ndarray]]:
     out: list[tuple[int, np.ndarray]] = []
     stack = [(r, np.eye(4), ()) for r in reversed(roots)]
     while stack:
+        if len(out) >= MAX_NODE_INSTANCES:
+            raise SceneDataError(
+                f"{doc.path}: the node graph instances more than {MAX_NODE_INSTANCES:,} nodes "
+                "(nodes shared by many parents multiply); flatten the scene first")
         ni, parent, seen = stack.pop()
         node = _get(doc, "nodes", ni, "scene graph")
         if ni in seen:

@@ -7,6 +7,8 @@ import tempfile
 
 import numpy as np
 
+MAX_TEXTURE_PIXELS = 16384 * 16384  # decoded as float32 RGB: 3 GiB
+
 
 def srgb_to_linear(x: np.ndarray) -> np.ndarray:
     """Piecewise sRGB decoding (IEC 61966-2-1), float64 in, float64 out."""
@@ -33,6 +35,9 @@ def decode_image(data: bytes, ext: str) -> np.ndarray:
             raise ValueError(oiio.geterror() or "unknown image format")
         try:
             spec = inp.spec()
+            if spec.width * spec.height > MAX_TEXTURE_PIXELS:
+                raise ValueError(f"{spec.width} x {spec.height} pixels is more than the "
+                                 f"{MAX_TEXTURE_PIXELS:,} a texture may have")
             fmt = spec.format.basetype
             px = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
             if px is None:
