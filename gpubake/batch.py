@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import csv
 import hashlib
-import inspect
 import json
 import math
 import os
@@ -524,53 +523,8 @@ def run_bake(scene: str | os.PathLike, outdir: str | os.PathLike, opts,
     """
     from . import pipeline
 
-    params = inspect.signature(pipeline.bake).parameters
-    kwargs: dict[str, Any] = {}
-    if extra_report:
-        kwargs["extra_report"] = extra_report
-    patches: list[tuple[str, Any]] = []
-    if page_baker is not None:
-        kwargs["page_baker"] = page_baker
-        prepare = getattr(page_baker, "prepare", None)
-        target = "_bake_pages" if hasattr(pipeline, "_bake_pages") else "_bake_into"
-        if prepare is not None and not _calls_prepare(getattr(pipeline, target)):
-            patches.append((target, _preparing(getattr(pipeline, target), prepare)))
-    if progress is not None:
-        if "progress" in params:
-            kwargs["progress"] = progress
-        else:  # until pipeline.bake takes a progress callable
-            patches.append(("Progress", lambda quiet: progress))
-    saved = [(name, getattr(pipeline, name)) for name, _ in patches]
-    try:
-        for name, value in patches:
-            setattr(pipeline, name, value)
-        return pipeline.bake(scene, outdir, opts, **kwargs)
-    finally:
-        for name, value in saved:
-            setattr(pipeline, name, value)
-
-
-def _calls_prepare(fn) -> bool:
-    try:
-        return "prepare" in inspect.getsource(fn)
-    except (OSError, TypeError):
-        return False
-
-
-def _preparing(fn, prepare):
-    """``fn`` (a pipeline function taking a Scene and a Layout) calling
-    ``prepare(scene, layout)`` first -- until the pipeline calls it itself."""
-    from .stages import Layout, Scene
-
-    def wrapper(*args, **kwargs):
-        vals = [*args, *kwargs.values()]
-        scene = next((v for v in vals if isinstance(v, Scene)), None)
-        layout = next((v for v in vals if isinstance(v, Layout)), None)
-        if scene is not None and layout is not None:
-            prepare(scene, layout)
-        return fn(*args, **kwargs)
-
-    return wrapper
+    return pipeline.bake(scene, outdir, opts, extra_report=extra_report,
+                         page_baker=page_baker, progress=progress)
 
 
 # ---------------------------------------------------------------- jobs
