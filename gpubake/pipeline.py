@@ -424,6 +424,12 @@ def _bake_into(scene, charts, layout, stage, stem, opts, progress, timings, page
 
         write_legend(stage / "legend.png", table)
     t_pack = 0.0
+    # page images are encoded on a writer thread (zlib and OpenImageIO release the GIL)
+    # while the next page is filled and coloured
+    from concurrent.futures import ThreadPoolExecutor
+
+    writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="gpubake-write")
+    writes = []
     for p in range(npages):
         lum, owner = _unspill_page(final_dir, p)
         covered = owner >= 0
@@ -433,14 +439,19 @@ def _bake_into(scene, charts, layout, stage, stem, opts, progress, timings, page
         t_pack += time.perf_counter() - tp
         img = colourer(filled, covered)
         name = f"atlas_{p:03d}.png"
-        write_image(str(stage / name), img)
+        writes.append(writer.submit(write_image, str(stage / name), img))
         files.append(name)
         if opts.hdr:
             hname = f"atlas_{p:03d}.exr"
             rgba = np.concatenate([filled, covered[:, :, None].astype(np.float32)], axis=2)
-            write_image(str(stage / hname), rgba.astype(np.float32))
+            writes.append(writer.submit(write_image, str(stage / hname), rgba))
             hdr_files.append(hname)
+        while len(writes) > 4:  # bounded: pages wait in memory for at most a few writes
+            writes.pop(0).result()
         progress("color", p + 1, npages)
+    for w in writes:
+        w.result()  # re-raises a failed write
+    writer.shutdown()
     shutil.rmtree(final_dir)
     timings["color"] += time.perf_counter() - t - t_pack
     timings["pack"] = t_pack
