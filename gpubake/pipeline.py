@@ -326,12 +326,25 @@ def bake(scene_path: str | os.PathLike, outdir: str | os.PathLike,
                             page_baker, table)
         report.update(extra_report or {})
         report["timings_s"]["total"] = time.perf_counter() - t_all
-        (stage / "report.json").write_text(json.dumps(report, indent=2, default=_json_default))
+        (stage / "report.json").write_text(
+            json.dumps(_finite(report), indent=2, default=_json_default, allow_nan=False))
         _commit_dir(stage, outdir)
     except BaseException:
         shutil.rmtree(stage, ignore_errors=True)
         raise
     return report
+
+
+def _finite(o):
+    """The report with non-finite floats (e.g. the log-average of an all-black scene)
+    as null: report.json stays strict JSON."""
+    if isinstance(o, dict):
+        return {k: _finite(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_finite(v) for v in o]
+    if isinstance(o, (float, np.floating)) and not np.isfinite(o):
+        return None
+    return o
 
 
 def _json_default(o):

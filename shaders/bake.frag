@@ -14,7 +14,7 @@ flat in vec3 g_ep[3];
 flat in vec3 g_en[3];
 #endif
 #ifdef TEXTURED
-flat in vec2 g_uv[3];   // texture pixel coordinates (u W - 0.5, v H - 0.5) minus g_uvbase
+flat in dvec2 g_uv[3];  // texture pixel coordinates (u W - 0.5, v H - 0.5) minus g_uvbase
 flat in ivec2 g_uvbase;  // whole pixels taken out of g_uv per face (keeps float32 precision)
 uniform sampler2D u_tex;
 uniform ivec2 u_wrap;  // GL wrap enums for s and t
@@ -57,11 +57,12 @@ vec3 nearest_bary(vec2 r0, vec2 r1, vec2 r2, float s) {
     return bw;
 }
 
-#ifdef TEXTURED
-// Texture coordinates amplify barycentric errors by the face's span in texture
-// pixels (and the texture's contrast): inside the face they are computed in
-// double precision from the float32 inputs (exact products), as fp64 is core in
-// GL 4.x. Outside (clamped points on an edge), the edge parameter is recomputed.
+// The barycentrics used for interpolation, in double precision from the float32
+// inputs (exact products; fp64 is core in GL 4.x): float32 ones err by ~1e-7 of
+// the face's extent, which the interpolation multiplies by the largest corner
+// value (illuminance 15 decades apart on one face) and texture coordinates by
+// the face's span in texture pixels times the texture's contrast. Inside: the
+// edge functions; on an edge (clamped points): the projection parameter again.
 dvec3 bary_dp(vec2 r0, vec2 r1, vec2 r2, vec3 w) {
     dvec2 a = dvec2(r0), b = dvec2(r1), c = dvec2(r2);
     if (w.x > 0.0 && w.y > 0.0 && w.z > 0.0) {
@@ -80,6 +81,7 @@ dvec3 bary_dp(vec2 r0, vec2 r1, vec2 r2, vec3 w) {
     return o;
 }
 
+#ifdef TEXTURED
 // i mod n for any sign of i (GLSL's % is undefined for negative operands)
 int pmod(int i, int n) { return i >= 0 ? i % n : (n - 1) - ((-i - 1) % n); }
 
@@ -125,18 +127,19 @@ void main() {
     vec2 q = w.x * r0 + w.y * r1 + w.z * r2;
     gl_FragDepth = length(q) * (1.0 / 0.75);
 
+    dvec3 wd = bary_dp(r0, r1, r2, w);
+    vec3 wf = vec3(wd);
     vec4 m0 = texelFetch(u_mats, ivec2(0, g_mat), 0);
-    vec3 e = m0.w * (w.x * g_ep[0] + w.y * g_ep[1] + w.z * g_ep[2]);
+    vec3 e = m0.w * (wf.x * g_ep[0] + wf.y * g_ep[1] + wf.z * g_ep[2]);
 #if defined(TRANSMISSIVE) || defined(EMISSIVE)
     vec4 m1 = texelFetch(u_mats, ivec2(1, g_mat), 0);
 #endif
 #ifdef TRANSMISSIVE
-    e += m1.w * (w.x * g_en[0] + w.y * g_en[1] + w.z * g_en[2]);
+    e += m1.w * (wf.x * g_en[0] + wf.y * g_en[1] + wf.z * g_en[2]);
 #endif
     vec3 col = m0.rgb;
 #ifdef TEXTURED
-    dvec3 wd = bary_dp(r0, r1, r2, w);
-    col *= sample_bilinear(wd.x * dvec2(g_uv[0]) + wd.y * dvec2(g_uv[1]) + wd.z * dvec2(g_uv[2]));
+    col *= sample_bilinear(wd.x * g_uv[0] + wd.y * g_uv[1] + wd.z * g_uv[2]);
 #endif
     vec3 L = col * e * INV_PI;
 #ifdef EMISSIVE

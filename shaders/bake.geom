@@ -17,7 +17,7 @@ flat in int v_mat[];
 in vec3 v_en[];
 #endif
 #ifdef TEXTURED
-in vec2 v_uv[];
+flat in dvec2 v_uv[];
 flat in ivec2 v_uvbase[];
 #endif
 
@@ -30,7 +30,7 @@ flat out vec3 g_ep[3];
 flat out vec3 g_en[3];
 #endif
 #ifdef TEXTURED
-flat out vec2 g_uv[3];
+flat out dvec2 g_uv[3];
 flat out ivec2 g_uvbase;
 #endif
 flat out int g_face;

@@ -10,9 +10,9 @@ in vec3 in_en;
 out vec3 v_en;
 #endif
 #ifdef TEXTURED
-in vec2 in_uv;
+in dvec2 in_uv;
 in ivec2 in_uvbase;
-out vec2 v_uv;
+flat out dvec2 v_uv;
 flat out ivec2 v_uvbase;
 #endif
 

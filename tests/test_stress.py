@@ -349,10 +349,6 @@ def _overflow_spec() -> SceneSpec:
                      materials=[MaterialSpec("w", kd=1.0, ktd=1.0)])
 
 
-@pytest.mark.xfail(strict=True, raises=ValueError, reason=(
-    "bug: finite illuminance whose luminance overflows float32 (kd E+ + ktd E- > 3.4e38) "
-    "is not rejected by the loader; the GPU page holds Inf and colour.StatsAccumulator "
-    "raises a bare ValueError ('covered texels have non-finite L'), not a GpubakeError"))
 def test_float32_overflow_of_luminance(tmp_path):
     """Finite but huge illuminance whose luminance overflows float32 (E+ = E- = 3e38,
     kd = ktd = 1): either finite outputs or a clear error, never Inf/NaN pages."""
@@ -365,9 +361,6 @@ def test_float32_overflow_of_luminance(tmp_path):
     check_outputs(out, rep)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug: pipeline._stats_dict writes log_mean = -inf (no covered texel with Y > 0) and "
-    "json.dumps emits the literal -Infinity: report.json is not valid JSON"))
 def test_report_json_strict_when_everything_is_black(tmp_path):
     pos, tri, uv1 = quad(1.0, n=1)
     spec = SceneSpec(meshes=[MeshSpec(pos, tri, np.zeros(pos.shape), uv1=uv1, name="dark")],
@@ -381,11 +374,6 @@ def test_report_json_strict_when_everything_is_black(tmp_path):
     json.loads(text, parse_constant=bad)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bound violated: E+/E- are interpolated with float32 barycentrics (bake.frag "
-    "nearest_bary); with corners 15 decades apart on one face a barycentric's float32 "
-    "error times the largest corner gives relative errors of L up to 4.5e-5 (p99.9 3.5e-5 "
-    "> TOL.rel_p999); bake.frag's double-precision bary_dp used for E too gives 2e-7"))
 def test_fifteen_decades_within_one_triangle(tmp_path):
     rng = np.random.default_rng(2)
     pos, tri, uv1 = quad(1.0, n=4)
@@ -397,12 +385,6 @@ def test_fifteen_decades_within_one_triangle(tmp_path):
     check_outputs(out, rep)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bound violated: per-vertex texture coordinates reach the shader as float32 local "
-    "pixel coordinates (gl.bake.texture_pixel_coords), rounded by 2^-24 x the face's span "
-    "in texture pixels; a high-contrast texture (8-bit sRGB 0..255: linear ratio ~3000 "
-    "between neighbours) amplifies that into relative errors of L of 6e-5..2e-4 "
-    "(p99.9 ~4e-5 > TOL.rel_p999) on faces spanning 30..120 texture pixels"))
 def test_textured_face_spanning_many_texture_pixels(tmp_path):
     """Two triangles, each spanning ~15 periods of a random 8 x 8 texture (~120 pixels)
     at the texture's own density, constant illuminance."""

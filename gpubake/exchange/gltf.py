@@ -273,11 +273,21 @@ def _check_finite(doc: _Doc, where: str, attr: str, arr: np.ndarray) -> None:
                                  + _first_bad(arr, bad))
 
 
+#: Largest illuminance (lux) and self-luminance (cd/m^2) accepted: 1e9 beyond the sun's
+#: disc, and luminance sums of such values stay far below float32's 3.4e38.
+MAX_PHOTOMETRIC = 1e18
+
+
 def _check_nonneg(doc: _Doc, where: str, attr: str, arr: np.ndarray) -> None:
     bad = arr < 0
     if bad.any():
         raise SceneDataError(f"{doc.path}: {where}: attribute {attr}: negative illuminance at "
                              + _first_bad(arr, bad))
+    big = arr > MAX_PHOTOMETRIC
+    if big.any():
+        raise SceneDataError(f"{doc.path}: {where}: attribute {attr}: illuminance above "
+                             f"{MAX_PHOTOMETRIC:g} lux (float32 luminance would overflow) at "
+                             + _first_bad(arr, big))
 
 
 def _number(doc: _Doc, where: str, value: Any, name: str) -> float:
@@ -307,6 +317,9 @@ def _materials(doc: _Doc) -> tuple[list[Material], list[int]]:
             raise SceneDataError(f"{doc.path}: {where}: extras.self_luminance must be [r, g, b]")
         sl = tuple(_number(doc, where, v, "extras.self_luminance (negative self-luminance)")
                    for v in sl)
+        if max(sl) > MAX_PHOTOMETRIC:
+            raise SceneDataError(f"{doc.path}: {where}: extras.self_luminance {list(sl)} is "
+                                 f"above {MAX_PHOTOMETRIC:g} cd/m2 (float32 would overflow)")
         tex = -1
         bct = pbr.get("baseColorTexture")
         if bct is not None:

@@ -18,19 +18,32 @@ from .programs import program
 
 def texture_pixel_coords(uv0: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray,
                                                                        np.ndarray]:
-    """Split texture coordinates into float32 local pixel coordinates and an integer base.
+    """Split texture coordinates into local pixel coordinates and an integer base.
 
     uv0: (F, 3, 2) float64; size: (width, height). The continuous pixel
     coordinate of bilinear filtering, ``x = u W - 0.5`` (``y = v H - 0.5``), is
     computed in float64, and each face's whole-pixel floor of its minimum is
-    moved into an int32 base, so float32 only has to hold a face's own span:
-    tiled coordinates of 1e4 periods keep full precision.
-    Returns (local (F, 3, 2) float32, base (F, 2) int32).
+    moved into an int32 base:
+    tiled coordinates of 1e4 periods keep full precision (the local part is
+    uploaded as double, interpolated with double barycentrics).
+    Returns (local (F, 3, 2) float64, base (F, 2) int32).
     """
     x = np.asarray(uv0, np.float64) * np.asarray(size, np.float64) - 0.5
     base = np.floor(x.min(axis=1))
-    local = (x - base[:, None, :]).astype(np.float32)
-    return local, base.astype(np.int32)
+    return x - base[:, None, :], base.astype(np.int32)
+
+
+_DTYPES = {"f": np.float32, "f8": np.float64, "i": np.int32}
+
+
+def _interleave(cols: list[np.ndarray], fmt: list[str], rows: int) -> bytes:
+    """Interleaved vertex data: column k converted to the type of fmt[k] ("2f", "2f8",
+    "1i", ...), rows = vertices."""
+    parts = []
+    for c, f in zip(cols, fmt):
+        dt = _DTYPES[f.lstrip("0123456789")]
+        parts.append(np.ascontiguousarray(c, dt).reshape(rows, -1).view(np.uint8))
+    return np.ascontiguousarray(np.concatenate(parts, axis=1)).tobytes()
 
 
 class GLBaker:
@@ -118,16 +131,13 @@ class GLBaker:
                 local, base = texture_pixel_coords(faces.uv0[lo:hi],
                                                    self.textures[mat.texture].size)
                 cols.append(local)
-                cols.append(np.repeat(base[:, None, :], 3, axis=1).view(np.float32))
+                cols.append(np.repeat(base[:, None, :], 3, axis=1))
                 names += ["in_uv", "in_uvbase"]
-                fmt += ["2f", "2i"]
-            mat_col = np.repeat(faces.material[lo:hi].astype(np.int32), 3).view(np.float32)
-            cols.append(mat_col)
+                fmt += ["2f8", "2i"]
+            cols.append(np.repeat(faces.material[lo:hi].astype(np.int32), 3))
             names.append("in_mat")
             fmt.append("1i")
-            data = np.concatenate([c.reshape(n * 3, -1).astype(np.float32, copy=False)
-                                   for c in cols], axis=1)
-            vbo = ctx.buffer(np.ascontiguousarray(data).tobytes())
+            vbo = ctx.buffer(_interleave(cols, fmt, n * 3))
             vao = ctx.vertex_array(prog, [(vbo, " ".join(fmt), *names)])
             prog["u_page_size"].value = size
             prog["u_face_base"].value = first_face + int(lo)
