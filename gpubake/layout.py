@@ -152,7 +152,9 @@ def _run_xatlas(jobs: list[tuple[np.ndarray, float]], opts: LayoutOptions,
     results: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(jobs)
     workers = opts.workers or min(len(jobs), os.cpu_count() or 1)
     pending = [i for i in range(len(jobs)) if jobs[i][0].shape[0] > 0]
-    ctx = mp.get_context("fork" if hasattr(os, "fork") else "spawn")
+    # spawn, not fork: the parent has threads (OpenImageIO's pool, a previous pool's
+    # feeder after a crash), and a forked child can inherit one of their locks held
+    ctx = mp.get_context("spawn")
     attempt_single = False
     while pending:
         pool = cf.ProcessPoolExecutor(max_workers=1 if attempt_single else workers,

@@ -67,12 +67,13 @@ def test_chart_larger_than_a_page_is_capped_with_a_warning(tmp_path):
     assert (lay.chart_rect[:, 2:] <= 256 - 2 * lay.padding).all()
 
 
+def crash(args):
+    """A worker that dies like a segfault (module level: the spawned worker imports it)."""
+    os._exit(11)
+
+
 def test_xatlas_crash_falls_back_to_box_projection(tmp_path, monkeypatch):
     s = _scene(tmp_path)
-
-    def crash(args):
-        os._exit(11)  # a segfault-like death of the worker
-
     monkeypatch.setattr(L, "_xatlas_job", crash)
     lay = L.make_layout(s, L.LayoutOptions(texel_size=0.05))
     assert any("box projection" in w for w in lay.warnings)
