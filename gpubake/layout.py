@@ -20,8 +20,10 @@
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import multiprocessing as mp
 import os
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -73,9 +75,18 @@ def triangle_density(scene: Scene, opts: LayoutOptions) -> np.ndarray:
 
 
 def _weld(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Weld (N, k) points by exact equality: (unique points, inverse indices)."""
-    uniq, inv = np.unique(points, axis=0, return_inverse=True)
-    return uniq, inv.reshape(-1)
+    """Weld (N, k) points by exact equality: (unique points in lexicographic order,
+    inverse indices). A lexsort of the columns: several times faster than
+    ``np.unique(axis=0)``, which sorts rows as opaque records."""
+    points = np.asarray(points)
+    if points.shape[0] == 0:
+        return points.copy(), np.zeros(0, np.int64)
+    order = np.lexsort(points.T[::-1])
+    srt = points[order]
+    new = np.concatenate([[True], np.any(srt[1:] != srt[:-1], axis=1)])
+    inv = np.empty(points.shape[0], np.int64)
+    inv[order] = np.cumsum(new) - 1
+    return srt[new], inv
 
 
 def _components(tri_vid: np.ndarray, nverts: int) -> np.ndarray:
@@ -149,12 +160,33 @@ def box_unwrap(pos: np.ndarray, density: float) -> tuple[np.ndarray, np.ndarray]
 def _run_xatlas(jobs: list[tuple[np.ndarray, float]], opts: LayoutOptions,
                 warnings: list[str], names: list[str]) -> list[tuple[np.ndarray, np.ndarray]]:
     """Run xatlas on each job in worker processes; a crash or time-out falls back."""
-    results: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(jobs)
     workers = opts.workers or min(len(jobs), os.cpu_count() or 1)
-    pending = [i for i in range(len(jobs)) if jobs[i][0].shape[0] > 0]
     # spawn, not fork: the parent has threads (OpenImageIO's pool, a previous pool's
     # feeder after a crash), and a forked child can inherit one of their locks held
     ctx = mp.get_context("spawn")
+    with _spawnable_main():
+        return _run_pools(jobs, opts, warnings, names, ctx, workers)
+
+
+@contextlib.contextmanager
+def _spawnable_main():
+    """Spawned workers re-import the parent's __main__ by its file; a script read from
+    stdin (``python - < script``) has none: hide the name while the pools run."""
+    main = sys.modules.get("__main__")
+    path = getattr(main, "__file__", None)
+    hide = path is not None and not os.path.isfile(path)
+    if hide:
+        del main.__file__
+    try:
+        yield
+    finally:
+        if hide:
+            main.__file__ = path
+
+
+def _run_pools(jobs, opts, warnings, names, ctx, workers):
+    results: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(jobs)
+    pending = [i for i in range(len(jobs)) if jobs[i][0].shape[0] > 0]
     attempt_single = False
     while pending:
         pool = cf.ProcessPoolExecutor(max_workers=1 if attempt_single else workers,
@@ -363,6 +395,22 @@ def _chart_keys(scene: Scene, charts: Charts, cw: np.ndarray, ch: np.ndarray,
     in it, same illuminance, texture coordinates and material) share a key."""
     import hashlib
 
+    out = np.arange(charts.count, dtype=np.int64)
+    # cheap signature first (face count, box, summed illuminance): only charts that
+    # share it with another chart are hashed in full
+    nf = np.bincount(charts.chart, minlength=charts.count)
+    esum = np.bincount(charts.chart, scene.e_pos[charts.tri].sum(axis=(1, 2))
+                       + scene.e_neg[charts.tri].sum(axis=(1, 2)), minlength=charts.count)
+    sig = np.stack([nf, cw, ch, esum.view(np.int64)], axis=1)
+    _, sig_id, sig_n = np.unique(sig, axis=0, return_inverse=True, return_counts=True)
+    cand = sig_n[sig_id.reshape(-1)] > 1
+    if not cand.any():
+        return out
+    sel = cand[charts.chart]
+    charts = Charts(tri=charts.tri[sel], side=charts.side[sel], chart=charts.chart[sel],
+                    local=local[sel], ext=charts.ext, density=charts.density,
+                    textured=charts.textured)
+    local = charts.local
     rev = np.where(charts.side[:, None].astype(bool), np.array([0, 2, 1]), np.array([0, 1, 2]))
     rows = charts.tri[:, None]
     ep = scene.e_pos[rows, rev]
@@ -379,9 +427,8 @@ def _chart_keys(scene: Scene, charts: Charts, cw: np.ndarray, ch: np.ndarray,
     order = np.argsort(charts.chart, kind="stable")
     bounds = np.searchsorted(charts.chart[order], np.arange(charts.count + 1))
     keys: dict[bytes, int] = {}
-    out = np.empty(charts.count, np.int64)
     recs = rec[order]
-    for c in range(charts.count):
+    for c in np.nonzero(cand)[0]:
         h = hashlib.blake2b(recs[bounds[c]:bounds[c + 1]].tobytes(), digest_size=16)
         h.update(np.array([cw[c], ch[c]], np.int64).tobytes())
         out[c] = keys.setdefault(h.digest(), c)
