@@ -416,7 +416,11 @@ def main(argv=None) -> int:
     ap.add_argument("--reference-pages", type=int, default=2)
     ap.add_argument("--no-room-reference", action="store_true")
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--from-json", type=Path, help="only print the tables of a saved run")
     a = ap.parse_args(argv)
+    if a.from_json:
+        print(tables(json.loads(a.from_json.read_text())))
+        return 0
     lp = set_lp_threads()
     print(f"LP_NUM_THREADS={lp}")
     res = run(a.repeat, None if a.large == "none" else a.large, a.reference_pages,

@@ -333,17 +333,20 @@ class capture_layout:
         return False
 
 
-def pareto(rows: list[dict], x: str, y: str, tol_x: float = 0.05,
+def pareto(rows: list[dict], x: str, y: str, tol_x: float = 0.10,
            tol_y: float = 0.01) -> list[bool]:
-    """Rows no other row dominates. Wall times within ``tol_x`` (5 %: run-to-run noise
-    on a shared machine) and errors within ``tol_y`` (1 %) count as ties."""
+    """Rows no other row dominates. Wall times within ``tol_x`` (10 %: run-to-run noise
+    on a shared 2-core machine) and errors within ``tol_y`` (1 %) count as ties. Rows
+    with ``baseline`` set (the vertex-colour approach: not an output gpubake can make)
+    neither dominate nor are on the front."""
     def dominates(o, r):
         le = o[x] <= r[x] * (1 + tol_x) and o[y] <= r[y] * (1 + tol_y)
         lt = o[x] < r[x] * (1 - tol_x) or o[y] < r[y] * (1 - tol_y)
         return le and lt
 
-    return [bool(np.isfinite(r[y]) and not any(
-        dominates(o, r) for o in rows if o is not r and np.isfinite(o[y]))) for r in rows]
+    cand = [o for o in rows if np.isfinite(o[y]) and not o.get("baseline")]
+    return [bool(np.isfinite(r[y]) and not r.get("baseline") and not any(
+        dominates(o, r) for o in cand if o is not r)) for r in rows]
 
 
 def bake_options(lay: dict, bk: dict):
@@ -391,6 +394,7 @@ def run(scene_path: Path, points: int = 200_000, repeat: int = 1, seed: int = 0,
             if vc_row is None:
                 vc, vc_wall = vertex_colour(scene, layout, face, bary, Lx, rep)
                 vc_row = {"name": "vertex colour (Fig. 1: TM per vertex x texture)",
+                          "baseline": True,
                           "wall": rep["timings_s"]["load"] + vc_wall, "runs": 1, "bake": 0.0,
                           "pages": 0, "covered": 0, "page_texels": 0, **vc}
         page_tex = int(sum(w * h for w, h in rep["atlases"]["sizes"]))
@@ -415,9 +419,9 @@ def tables(res: dict) -> str:
     head = (f"Scene {Path(res['scene']).name}, {res['points']:,} area-weighted points (seed "
             f"{res['seed']}); {m.get('cpu', '?')}, {m['cpus']} cores, {m['renderer']}, "
             f"LP_NUM_THREADS={m['LP_NUM_THREADS']}, load {m.get('loadavg')}, {m['date']}")
-    rows = [["*" if r["pareto"] else "", r["name"], r["wall"], r["pages"], r["covered"],
-             r.get("texels_saved", 0), r["rel_mean"], r["rel_p99"], r["rmse8"], r["p99_8"],
-             r["rmse8_float"]] for r in res["rows"]]
+    rows = [["*" if r["pareto"] else ("baseline" if r.get("baseline") else ""), r["name"],
+             r["wall"], r["pages"], r["covered"], r.get("texels_saved", 0), r["rel_mean"],
+             r["rel_p99"], r["rmse8"], r["p99_8"], r["rmse8_float"]] for r in res["rows"]]
     return head + "\n" + fmt_table(
         ["Pareto", "configuration", f"wall s (median of {res.get('repeat', 1)})", "pages",
          "covered texels", "texels saved by minimisation", "rel. err mean",
@@ -434,7 +438,16 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--only", nargs="*", help="substrings of configuration names")
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--from-json", type=Path, help="only print the tables of a saved run")
     a = ap.parse_args(argv)
+    if a.from_json:
+        res = json.loads(a.from_json.read_text())
+        for r in res["rows"]:
+            r.setdefault("baseline", r["name"].startswith("vertex colour"))
+        for r, f in zip(res["rows"], pareto(res["rows"], "wall", "rmse8")):
+            r["pareto"] = f
+        print(tables(res))
+        return 0
     print(f"LP_NUM_THREADS={set_lp_threads()}")
     res = run(a.scene, a.points, a.repeat, a.seed, a.only)
     if a.json:

@@ -12,8 +12,10 @@ cost per triangle from the cost per texel.
 
 Every bake runs ``gpubake.pipeline.bake`` in a fresh child process (default options,
 ``quiet``) with ``LP_NUM_THREADS`` set explicitly; reported: wall time per stage and
-total (median of ``--repeat`` runs for scenes under 200k triangles, one run above),
-peak RSS of the baking process (``ru_maxrss``) and of its xatlas workers, pages,
+total (median of ``--repeat`` runs for scenes under 200k triangles and <= 3 rooms, one
+run otherwise), peak RSS of the baking process (``VmHWM``) and of its xatlas workers
+(``ru_maxrss`` of the forked workers: includes the pages shared with the parent at
+fork), pages,
 utilisation, layout+pack share of the total. A least-squares fit
 ``t_stage = a + b * triangles + c * covered_texels`` over the runs with TEXCOORD_1
 says how each stage grows.
@@ -41,7 +43,7 @@ if str(HERE) not in sys.path:
 
 from bench_bake import fmt_table, machine, median, renderer, set_lp_threads  # noqa: E402
 
-STAGES = ("load", "layout", "bake", "color", "pack", "export")
+STAGES = ("load", "layout", "bake", "color", "minimise", "pack", "export")
 
 _CHILD = r"""
 import json, resource, sys, time
@@ -49,7 +51,10 @@ from gpubake.pipeline import BakeOptions, bake
 t = time.perf_counter()
 rep = bake(sys.argv[1], sys.argv[2], BakeOptions(quiet=True))
 wall = time.perf_counter() - t
-me = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+# VmHWM: this process's own peak RSS. (ru_maxrss is not: Linux carries the parent's RSS
+# at fork over exec into it, so a child of a big benchmark process reports the parent's.)
+me = next(int(line.split()[1]) for line in open("/proc/self/status")
+          if line.startswith("VmHWM"))
 kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
 json.dump({"wall": wall, "timings": rep["timings_s"], "pages": rep["atlases"]["count"],
            "utilisation": rep["atlases"]["utilisation_overall"],
@@ -121,6 +126,8 @@ def fit(rows: list[dict]) -> dict:
     A = np.stack([np.ones_like(T), T, X], axis=1)
     out = {}
     for s in (*STAGES, "total"):
+        if not all(s in r["timings"] for r in ok):
+            continue
         y = np.array([r["timings"][s] for r in ok])
         coef, *_ = np.linalg.lstsq(A, y, rcond=None)
         out[s] = {"a_s": coef[0], "us_per_triangle": coef[1] * 1e6,
@@ -134,7 +141,7 @@ def run(sizes=("10k", "100k", "1M"), four=False, no_uv1=True, repeat=3, timeout=
     rows = []
     for name, rooms, subdiv, uv1 in cases(list(sizes), four, no_uv1):
         path, info = scene_for(rooms, subdiv, uv1, cache)
-        n = repeat if info["triangles"] < 200_000 else 1
+        n = repeat if info["triangles"] < 200_000 and rooms <= 3 else 1
         runs = []
         for _ in range(n):
             print(f"  {name} uv1={uv1}: baking ({info['triangles']:,} triangles)",
@@ -175,17 +182,20 @@ def tables(res: dict) -> str:
             continue
         t = r["timings"]
         lp = t["layout"]
+        other = t["total"] - sum(t.get(k, 0.0) for k in STAGES if k != "minimise")
         rows.append([r["name"], "yes" if r["uv1"] else "no", r["triangles"], r["runs"],
-                     t["load"], t["layout"], t["bake"], t["color"], t["pack"], t["export"],
-                     t["total"], f"{100 * lp / t['total']:.1f} %", r["pages"], r["covered"],
+                     t["load"], t["layout"], t["bake"], t["color"], other, t["pack"],
+                     t["export"], t["total"], f"{100 * lp / t['total']:.1f} %", r["pages"],
+                     r["covered"],
                      f"{100 * r['utilisation']:.1f} %", r["rss_mb"], r["rss_workers_mb"]])
     out.append(fmt_table(["scene", "TEXCOORD_1", "triangles", "runs", "load s", "layout s",
-                          "bake s", "color s", "pack (gutter) s", "export s", "total s",
+                          "bake s", "color s", "minimise (+ rest) s", "pack (gutter) s",
+                          "export s", "total s",
                           "layout (charts + rect packing) share", "pages", "covered texels",
                           "utilisation",
                           "peak RSS MB", "xatlas workers peak RSS MB"], rows,
-                         "**Scaling (median wall time per stage; one run at >= 200k "
-                         "triangles)**"))
+                         "**Scaling (median wall time per stage; one run for the scenes of "
+                         "more than 3 rooms or 200k triangles)**"))
     if res.get("fit"):
         rows = [[s, f["a_s"], f["us_per_triangle"], f["ns_per_texel"]]
                 for s, f in res["fit"].items()]
@@ -204,7 +214,11 @@ def main(argv=None) -> int:
     ap.add_argument("--timeout", type=float, default=1200.0)
     ap.add_argument("--cache", type=Path)
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--from-json", type=Path, help="only print the tables of a saved run")
     a = ap.parse_args(argv)
+    if a.from_json:
+        print(tables(json.loads(a.from_json.read_text())))
+        return 0
     print(f"LP_NUM_THREADS={set_lp_threads()}")
     res = run(a.sizes, a.four, not a.uv1_only, a.repeat, a.timeout, a.cache)
     if a.json:
