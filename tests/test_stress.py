@@ -40,6 +40,12 @@ from gpubake.tolerances import TOL
 
 pytestmark = pytest.mark.gl
 
+
+@pytest.fixture(autouse=True)
+def _needs_gl(gl_ctx):
+    """Skip (via conftest's session context) where no OpenGL 4.5 context exists."""
+    yield
+
 CLAMP, MIRROR, REPEAT = 33071, 33648, 10497
 
 
@@ -362,6 +368,7 @@ def test_float32_overflow_of_luminance(tmp_path):
 
 
 def test_report_json_strict_when_everything_is_black(tmp_path):
+    """report.json must be strict JSON (RFC 8259 has no NaN/Infinity literals)."""
     pos, tri, uv1 = quad(1.0, n=1)
     spec = SceneSpec(meshes=[MeshSpec(pos, tri, np.zeros(pos.shape), uv1=uv1, name="dark")],
                      materials=[MaterialSpec("z", kd=0.8)])
