@@ -58,6 +58,17 @@ def machine() -> dict:
             "python": platform.python_version(), "LP_NUM_THREADS": os.environ.get(
                 "LP_NUM_THREADS"), "platform": platform.platform()}
     try:
+        import subprocess
+
+        head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],
+                              capture_output=True, text=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--",
+                                "gpubake", "shaders"], capture_output=True, text=True,
+                               timeout=10).stdout.strip()
+        info["commit"] = head + ("+dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        pass
+    try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):
                 info["cpu"] = line.split(":", 1)[1].strip()
@@ -361,7 +372,7 @@ def tables(res: dict) -> str:
     m = res["machine"]
     out.append(f"Machine: {m.get('cpu', '?')}, {m['cpus']} cores, {m['renderer']}, "
                f"LP_NUM_THREADS={m['LP_NUM_THREADS']}, load average {m.get('loadavg')}, "
-               f"{m['date']}")
+               f"{m['date']}, gpubake {m.get('commit', '?')}")
     g = res["room_gl"]
     rows = [["gl (GLBaker, llvmpipe)", len(g), median([r["total"] for r in g]),
              median([r["bake"] for r in g]), g[0]["pages"], g[0]["covered"]]]

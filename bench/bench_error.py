@@ -418,15 +418,21 @@ def tables(res: dict) -> str:
     m = res["machine"]
     head = (f"Scene {Path(res['scene']).name}, {res['points']:,} area-weighted points (seed "
             f"{res['seed']}); {m.get('cpu', '?')}, {m['cpus']} cores, {m['renderer']}, "
-            f"LP_NUM_THREADS={m['LP_NUM_THREADS']}, load {m.get('loadavg')}, {m['date']}")
-    rows = [["*" if r["pareto"] else ("baseline" if r.get("baseline") else ""), r["name"],
-             r["wall"], r["pages"], r["covered"], r.get("texels_saved", 0), r["rel_mean"],
-             r["rel_p99"], r["rmse8"], r["p99_8"], r["rmse8_float"]] for r in res["rows"]]
+            f"LP_NUM_THREADS={m['LP_NUM_THREADS']}, load {m.get('loadavg')}, {m['date']}, "
+            f"gpubake {m.get('commit', '?')}")
+    by_tex = pareto([dict(r, covered=float(r["covered"])) for r in res["rows"]], "covered",
+                    "rmse8", tol_x=0.01)
+    rows = [["*" if r["pareto"] else ("baseline" if r.get("baseline") else ""),
+             "*" if bt else "", r["name"], r["wall"], r["pages"], r["covered"],
+             r.get("texels_saved", 0), r["rel_mean"], r["rel_p99"], r["rmse8"], r["p99_8"],
+             r["rmse8_float"]] for r, bt in zip(res["rows"], by_tex)]
     return head + "\n" + fmt_table(
-        ["Pareto", "configuration", f"wall s (median of {res.get('repeat', 1)})", "pages",
-         "covered texels", "texels saved by minimisation", "rel. err mean",
-         "rel. err p99", "8-bit RMSE", "8-bit p99", "8-bit RMSE (tm float)"], rows,
-        "**Run time vs error (`*` = Pareto front over wall time and 8-bit RMSE)**")
+        ["Pareto (time)", "Pareto (texels)", "configuration",
+         f"wall s (median of {res.get('repeat', 1)})", "pages", "covered texels",
+         "texels saved by minimisation", "rel. err mean", "rel. err p99", "8-bit RMSE",
+         "8-bit p99", "8-bit RMSE (tm float)"], rows,
+        "**Run time vs error (`*` = Pareto front over wall time, or covered texels, and "
+        "8-bit RMSE)**")
 
 
 def main(argv=None) -> int:

@@ -173,7 +173,8 @@ def run(sizes=("10k", "100k", "1M"), four=False, no_uv1=True, repeat=3, timeout=
 def tables(res: dict) -> str:
     m = res["machine"]
     out = [f"{m.get('cpu', '?')}, {m['cpus']} cores, {m['renderer']}, "
-           f"LP_NUM_THREADS={m['LP_NUM_THREADS']}, load {m.get('loadavg')}, {m['date']}"]
+           f"LP_NUM_THREADS={m['LP_NUM_THREADS']}, load {m.get('loadavg')}, {m['date']}, "
+           f"gpubake {m.get('commit', '?')}"]
     rows = []
     for r in res["rows"]:
         if "error" in r:

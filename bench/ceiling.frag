@@ -1,7 +1,7 @@
 // Ceiling of the bake (bench/bench_bake.py): the per-texel luminance arithmetic of
 // shaders/bake.frag -- barycentrics of the texel centre from the three edge
-// functions (and in double precision for the texture coordinate, as bake.frag's
-// bary_dp inside a face), material parameters fetched from the same 2 x M table,
+// functions in double precision (bake.frag's bary_dp inside a face; E+/E- with
+// their float32 rounding, the texture coordinate in double), material parameters fetched from the same 2 x M table,
 // interpolation of E+ (E-, uv0), bilinear texture lookup with wrap modes on integer
 // texel indices, L = color tex (kd E+ + ktd E-)/pi + color tex SelfLum, the same two
 // outputs -- but no coverage emulation (no separating-axis test, no nearest point,
@@ -12,7 +12,7 @@ flat in vec3 g_ep[3];
 flat in vec3 g_en[3];
 #endif
 #ifdef TEXTURED
-flat in vec2 g_uv[3];
+flat in dvec2 g_uv[3];
 flat in ivec2 g_uvbase;
 uniform sampler2D u_tex;
 uniform ivec2 u_wrap;
@@ -56,23 +56,22 @@ vec3 sample_bilinear(dvec2 x) {
 void main() {
     vec2 c = gl_FragCoord.xy;
     vec2 r0 = g_p[0] - c, r1 = g_p[1] - c, r2 = g_p[2] - c;
-    vec3 w = vec3(r1.x * r2.y - r1.y * r2.x, r2.x * r0.y - r2.y * r0.x,
-                  r0.x * r1.y - r0.y * r1.x);
-    w = max(w / (w.x + w.y + w.z), 0.0);
+    // bake.frag's bary_dp inside a face: double-precision edge functions
+    dvec2 a = dvec2(r0), b = dvec2(r1), d = dvec2(r2);
+    dvec3 ed = dvec3(b.x * d.y - b.y * d.x, d.x * a.y - d.y * a.x, a.x * b.y - a.y * b.x);
+    dvec3 wd = max(ed / (ed.x + ed.y + ed.z), 0.0lf);
+    vec3 wf = vec3(wd);
     vec4 m0 = texelFetch(u_mats, ivec2(0, g_mat), 0);
-    vec3 e = m0.w * (w.x * g_ep[0] + w.y * g_ep[1] + w.z * g_ep[2]);
+    vec3 e = m0.w * (wf.x * g_ep[0] + wf.y * g_ep[1] + wf.z * g_ep[2]);
 #if defined(TRANSMISSIVE) || defined(EMISSIVE)
     vec4 m1 = texelFetch(u_mats, ivec2(1, g_mat), 0);
 #endif
 #ifdef TRANSMISSIVE
-    e += m1.w * (w.x * g_en[0] + w.y * g_en[1] + w.z * g_en[2]);
+    e += m1.w * (wf.x * g_en[0] + wf.y * g_en[1] + wf.z * g_en[2]);
 #endif
     vec3 col = m0.rgb;
 #ifdef TEXTURED
-    dvec2 a = dvec2(r0), b = dvec2(r1), d = dvec2(r2);
-    dvec3 ed = dvec3(b.x * d.y - b.y * d.x, d.x * a.y - d.y * a.x, a.x * b.y - a.y * b.x);
-    dvec3 wd = ed / (ed.x + ed.y + ed.z);
-    col *= sample_bilinear(wd.x * dvec2(g_uv[0]) + wd.y * dvec2(g_uv[1]) + wd.z * dvec2(g_uv[2]));
+    col *= sample_bilinear(wd.x * g_uv[0] + wd.y * g_uv[1] + wd.z * g_uv[2]);
 #endif
     vec3 L = col * e * INV_PI;
 #ifdef EMISSIVE

@@ -17,7 +17,7 @@ flat out vec3 g_en[3];
 in vec2 in_uv0;
 in vec2 in_uv1;
 in vec2 in_uv2;
-flat out vec2 g_uv[3];
+flat out dvec2 g_uv[3];
 flat out ivec2 g_uvbase;
 #endif
 flat out int g_face;
@@ -32,7 +32,7 @@ void main() {
     g_en[0] = 0.5 * in_e0; g_en[1] = 0.5 * in_e1; g_en[2] = 0.5 * in_e2;
 #endif
 #ifdef TEXTURED
-    g_uv[0] = in_uv0; g_uv[1] = in_uv1; g_uv[2] = in_uv2;
+    g_uv[0] = dvec2(in_uv0); g_uv[1] = dvec2(in_uv1); g_uv[2] = dvec2(in_uv2);
     g_uvbase = ivec2(-3, 5);
 #endif
     g_face = gl_VertexID / 3;
