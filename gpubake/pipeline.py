@@ -413,7 +413,8 @@ def _bake_into(scene, charts, layout, stage, stem, opts, progress, timings, page
     if minimising:
         t = time.perf_counter()
         final, final_dir, page_cover, mini = _minimise(
-            scene, charts, layout, full_dir, stage, colourer, bake_page, opts, progress)
+            scene, charts, layout, full_dir, page_cover, stage, colourer, bake_page, opts,
+            progress)
         if opts.check:
             check = CheckAccumulator(scene, final)
             for p in range(final.page_count):
@@ -510,7 +511,8 @@ def _bake_into(scene, charts, layout, stage, stem, opts, progress, timings, page
     return report
 
 
-def _minimise(scene, charts, full, full_dir, stage, colourer, bake_page, opts, progress):
+def _minimise(scene, charts, full, full_dir, full_cover, stage, colourer, bake_page, opts,
+              progress):
     """Choose chart densities from the full bake, bake the minimised layout, verify it
     against the full bake and give charts that miss the bound their density back."""
     from . import minimise
@@ -529,15 +531,15 @@ def _minimise(scene, charts, full, full_dir, stage, colourer, bake_page, opts, p
             "pages_full": full.page_count}
     reps = full.chart_rep == np.arange(charts.count)
     ext = np.maximum(1, np.ceil(charts.ext * dec.scale[:, None])).prod(axis=1)
-    predicted = int(np.where(dec.constant, 16, ext)[reps].sum())
+    forced = charts.constant if charts.constant is not None else False
+    predicted = int(np.where(dec.constant | forced, 16, ext)[reps].sum())
     info["texels_predicted"] = predicted
     if full_texels - predicted < opts.minimise.min_saving * full_texels:
         # not worth a second bake: keep the full-density pages
         info["pages_final"] = full.page_count
         info["skipped"] = (f"predicted saving {full_texels - predicted} texels < "
                            f"{opts.minimise.min_saving:.0%} of {full_texels}")
-        cover = [int((_unspill_page(full_dir, p)[1] >= 0).sum()) for p in range(full.page_count)]
-        return full, full_dir, cover, info
+        return full, full_dir, full_cover, info
     scale, constant = dec.scale.copy(), dec.constant.copy()
     for attempt in range(3):
         final = pack_charts(scene, charts, opts.layout, scale, constant)
