@@ -139,16 +139,8 @@ def luminance(rgb: np.ndarray, primaries: str = "rec709") -> np.ndarray:
     return r * w[0] + g * w[1] + b * w[2]
 
 
-def srgb_encode(x: np.ndarray) -> np.ndarray:
-    """Piecewise sRGB transfer function (IEC 61966-2-1) of display-linear [0, 1]."""
-    x = np.clip(np.asarray(x, dtype=np.float64), 0.0, 1.0)
-    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
-
-
-def srgb_decode(v: np.ndarray) -> np.ndarray:
-    v = np.clip(np.asarray(v, dtype=np.float64), 0.0, 1.0)
-    return np.where(v <= 0.04045, v / 12.92, np.power((v + 0.055) / 1.055, 2.4))
-
+# the piecewise sRGB curve (IEC 61966-2-1) lives in gpubake.post: one implementation
+from .post import srgb_decode, srgb_encode  # noqa: E402,F401
 
 # --------------------------------------------------------------------------- statistics
 

@@ -424,7 +424,8 @@ def _bake_into(scene, charts, layout, stage, stem, opts, progress, timings, page
                           face_data(scene, final, sl), sl.start,
                           BakedPage(p, lum, owner >= 0, owner))
         timings["minimise"] = time.perf_counter() - t
-    shutil.rmtree(full_dir if final_dir != full_dir else stage / ".none", ignore_errors=True)
+    if final_dir != full_dir:
+        shutil.rmtree(full_dir)  # the minimised pages replace the full-density ones
     layout = final
     npages = layout.page_count
     covered_total = sum(page_cover)

@@ -70,7 +70,6 @@ of the neighbouring gutter in, as in any atlas).
 from __future__ import annotations
 
 import numpy as np
-from scipy import ndimage
 
 __all__ = [
     "fill_gutter",
@@ -110,6 +109,8 @@ def fill_gutter(
     Returns a new float32 array of the shape of ``img`` (and the chart map).
     See the module docstring for the exact guarantee.
     """
+    from scipy import ndimage  # here: `import gpubake.post` (sRGB, dither) stays light
+
     img = np.asarray(img)
     squeeze = img.ndim == 2
     if squeeze:

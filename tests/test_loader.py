@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from gpubake.exchange.gltf import load_gltf
-from gpubake.exchange.images import srgb_to_linear
+from gpubake.post import srgb_decode
 from gpubake.stages import CLAMP_TO_EDGE, MIRRORED_REPEAT
 from gpubake.synth import MaterialSpec, MeshSpec, SceneSpec, TextureSpec, write_scene
 
@@ -71,7 +71,7 @@ def test_textures_decoded_to_linear(tmp_path):
         textures=[TextureSpec(px8, wrap_s=CLAMP_TO_EDGE, wrap_t=MIRRORED_REPEAT),
                   TextureSpec(pxf, fmt="exr")])
     s = load_gltf(write_scene(tmp_path / "t.gltf", spec))
-    np.testing.assert_allclose(s.textures[0].pixels, srgb_to_linear(px8 / 255.0), rtol=1e-6)
+    np.testing.assert_allclose(s.textures[0].pixels, srgb_decode(px8 / 255.0), rtol=1e-6)
     np.testing.assert_array_equal(s.textures[1].pixels, pxf)
     assert (s.textures[0].wrap_s, s.textures[0].wrap_t) == (CLAMP_TO_EDGE, MIRRORED_REPEAT)
     a, b = s.materials

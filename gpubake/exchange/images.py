@@ -7,13 +7,9 @@ import tempfile
 
 import numpy as np
 
+from ..post import srgb_decode
+
 MAX_TEXTURE_PIXELS = 16384 * 16384  # decoded as float32 RGB: 3 GiB
-
-
-def srgb_to_linear(x: np.ndarray) -> np.ndarray:
-    """Piecewise sRGB decoding (IEC 61966-2-1), float64 in, float64 out."""
-    x = np.asarray(x, dtype=np.float64)
-    return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)
 
 
 def decode_image(data: bytes, ext: str) -> np.ndarray:
@@ -55,7 +51,7 @@ def decode_image(data: bytes, ext: str) -> np.ndarray:
     is_float = fmt in (oiio.FLOAT, oiio.HALF, oiio.DOUBLE)
     linear_declared = "linear" in cs and "srgb" not in cs
     if not is_float and not linear_declared:
-        rgb = srgb_to_linear(rgb)
+        rgb = srgb_decode(rgb)
     if not np.all(np.isfinite(rgb)) or (rgb < 0).any():
         raise ValueError("image has NaN/Inf or negative values")
     return np.ascontiguousarray(rgb, dtype=np.float32)
