@@ -4,6 +4,7 @@
     python bench/run.py --only bake error    # some of: bake, error, scale
     python bench/run.py --quick              # smaller, for a smoke run (~10 min)
     python bench/run.py --4m                 # also the 4M-triangle scene (scale)
+    python bench/run.py --only --peer --bpy-python PY   # Blender Cycles peer (bench_peer.py)
 
 Each benchmark prints its Markdown tables; the raw numbers go to
 ``--out`` (default ``$TMPDIR/gpubake-bench/results/``) as ``bake.json``, ``error.json``,
@@ -37,6 +38,9 @@ def main(argv=None) -> int:
                     default=["bake", "error", "scale"])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--4m", dest="four", action="store_true")
+    ap.add_argument("--peer", action="store_true",
+                    help="also bench_peer.py (Blender Cycles; skipped when bpy is absent)")
+    ap.add_argument("--bpy-python", help="interpreter with bpy for --peer")
     ap.add_argument("--out", type=Path,
                     default=Path(tempfile.gettempdir()) / "gpubake-bench" / "results")
     a = ap.parse_args(argv)
@@ -69,6 +73,18 @@ def main(argv=None) -> int:
         sizes = ["10k", "100k"] if a.quick else ["10k", "100k", "1M"]
         res = bench_scale.run(sizes, four=a.four, no_uv1=True, repeat=1 if a.quick else 3)
         emit("scale", res, bench_scale.tables(res))
+    if a.peer:
+        import bench_peer
+
+        py = bench_peer.bpy_python(a.bpy_python)
+        if bench_peer.bpy_probe(py) is None:
+            print(f"peer: {bench_peer.SKIP_LINE} ({py})", flush=True)
+        else:
+            res = bench_peer.run(ROOT / "gpubake" / "data" / "room.glb", py,
+                                 points=50_000 if a.quick else 200_000,
+                                 repeat=1 if a.quick else 3,
+                                 samples=(1,) if a.quick else (1, 4, 16))
+            emit("peer", res, bench_peer.tables(res))
     print(f"\nall done in {time.perf_counter() - t0:.0f} s; tables in {a.out / 'tables.md'}")
     return 0
 
