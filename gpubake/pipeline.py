@@ -449,8 +449,7 @@ def _bake_into(scene, charts, layout, stage, stem, opts, progress, timings, page
         lum, owner = _unspill_page(final_dir, p)
         covered = owner >= 0
         tp = time.perf_counter()
-        chart_id = np.where(covered, layout.face_chart[np.maximum(owner, 0)], -1)
-        filled = post.fill_gutter(lum, covered, chart_id=chart_id)
+        filled = post.fill_gutter(lum, covered)  # charts never mix: no chart map needed
         t_pack += time.perf_counter() - tp
         img = colourer(filled, covered)
         name = f"atlas_{p:03d}.png"

@@ -12,18 +12,20 @@ It works in two phases:
 
 1. **Nearest covered texel** for every uncovered texel at chessboard distance
    ``d <= rings`` (16 by default) from the covered texels: it copies the
-   value of one covered texel at chessboard distance exactly ``d`` -- the
-   Euclidean-nearest covered texel (``scipy.ndimage.distance_transform_edt``)
-   when that one is at chessboard distance ``d`` (always the case beyond a
-   straight edge or a convex corner: straight edges are extended as by
-   clamp-to-edge, corners by their corner texel), otherwise the one found by
-   the chessboard distance transform.  A texel's value is a copy of a single
-   covered texel, so no texel ever mixes two charts.
+   value of one covered texel at chessboard distance exactly ``d``, found ring
+   by ring (:func:`ring_sources`): a ring-``d`` texel takes the source of its
+   first ring-``d-1`` neighbour, the 4-neighbours before the diagonals.  Beyond
+   a straight edge that is the edge texel straight across (clamp-to-edge),
+   beyond a convex corner the corner texel.  A texel's value is a copy of a
+   single covered texel, so no texel ever mixes two charts.  The work is
+   proportional to the ring texels, not to the page.
 2. **Push-pull** for what is left (texels farther than ``rings`` from every
-   covered texel): a coverage-weighted 2x2 pyramid is built down to 1x1 and
-   holes are pulled up from the coarser level by bilinear upsampling, which
-   gives a smooth fill of the empty parts of a page.  A page with no covered
-   texel at all is filled with zeros.
+   covered texel): a coverage-weighted 2x2 pyramid is built down to 1x1 (from
+   blocks of ``2^k <= rings + 1`` texels, the finest level that can hold a
+   covered texel near such a texel), holes are pulled up from the coarser
+   level by bilinear upsampling and read bilinearly, which gives a smooth fill
+   of the empty parts of a page.  A page with no covered texel at all is filled
+   with zeros.
 
 Both phases are deterministic: the same input gives the same bytes.
 
@@ -107,10 +109,10 @@ def fill_gutter(
               chart when ``chart_id`` is None; -1 for push-pull texels).
 
     Returns a new float32 array of the shape of ``img`` (and the chart map).
-    See the module docstring for the exact guarantee.
+    See the module docstring for the exact guarantee.  Cost: one pass over the
+    page for ring 1 and the push-pull base, then work proportional to the
+    texels of the rings.
     """
-    from scipy import ndimage  # here: `import gpubake.post` (sRGB, dither) stays light
-
     img = np.asarray(img)
     squeeze = img.ndim == 2
     if squeeze:
@@ -130,51 +132,138 @@ def fill_gutter(
         if covered.any() and int(chart_id[covered].min()) < 0:
             raise ValueError("chart_id must be >= 0 at every covered texel")
 
-    out = np.zeros((hh, ww, cc), np.float32)
-    np.copyto(out, img, casting="unsafe", where=covered[:, :, None])
-    src_chart = np.full((hh, ww), -1, np.int32)
-    if chart_id is None:
-        src_chart[covered] = 0
-    else:
-        src_chart[covered] = chart_id[covered]
+    # every uncovered texel is overwritten below (a ring copy or push-pull)
+    out = img.astype(np.float32, copy=True)
+    src_chart = None
+    if return_chart:
+        src_chart = np.full((hh, ww), -1, np.int32)
+        if chart_id is None:
+            src_chart[covered] = 0
+        else:
+            src_chart[covered] = chart_id[covered]
 
-    filled = covered
+    flat = out.reshape(-1, cc)
     if covered.any() and not covered.all() and rings > 0:
-        # phase 1: nearest covered texel within chessboard distance `rings`
-        empty = ~covered
-        dist, near_c = ndimage.distance_transform_cdt(
-            empty, metric="chessboard", return_indices=True
-        )
-        zone = empty & (dist <= rings)
-        near_e = ndimage.distance_transform_edt(empty, return_distances=False, return_indices=True)
-        t = np.flatnonzero(zone)
-        ty, tx = np.divmod(t, ww)
-        ey = near_e[0].ravel()[t]
-        ex = near_e[1].ravel()[t]
-        # the Euclidean-nearest texel is used where it is also chessboard-nearest
-        ok = np.maximum(np.abs(ey - ty), np.abs(ex - tx)) == dist.ravel()[t]
-        src = np.where(ok, ey * ww + ex, near_c[0].ravel()[t] * ww + near_c[1].ravel()[t])
-        flat = out.reshape(-1, cc)
-        flat[t] = flat[src]
-        src_chart.ravel()[t] = src_chart.ravel()[src]
-        filled = covered | zone
+        # phase 1: every texel of rings 1..`rings` copies one covered texel at
+        # chessboard distance exactly its ring number
+        t, s, far = ring_sources(covered, rings)
+        flat[t] = flat[s]
+        if src_chart is not None:
+            src_chart.ravel()[t] = src_chart.ravel()[s]
+    else:
+        far = ~covered
 
-    if not filled.all():
+    if far.any():
         # phase 2: push-pull for the rest (all zeros when nothing is covered)
-        holes = np.flatnonzero(~filled)
-        out.reshape(-1, cc)[holes] = _push_pull(out, filled, holes)
+        holes = np.flatnonzero(far)
+        flat[holes] = 0.0
+        flat[holes] = _push_pull(out, ~far, holes, _base_level(rings))
 
     res = out[:, :, 0] if squeeze else out
     return (res, src_chart) if return_chart else res
 
 
-def _push_pull(img: np.ndarray, known: np.ndarray, holes: np.ndarray) -> np.ndarray:
-    """Values at the flat indices ``holes``: a coverage-weighted 2x2 pyramid down
-    to 1x1, then every level's holes pulled up from the coarser level by
-    bilinear upsampling.  ``img`` must be 0 wherever ``known`` is False."""
-    wgt = known.astype(np.float32)
+# neighbour preference of the ring fill: the 4-neighbours (N, S, W, E), then the
+# diagonals -- beyond a straight edge the texel straight across wins (clamp-to-edge)
+_OFFSETS = ((-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1))
+_FAR = 255  # level of a texel that no ring reached
+_BORDER = 254  # level of the one-texel frame around the page (never filled, never a source)
+
+
+def ring_sources(covered: np.ndarray, rings: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The gutter rings of a coverage mask, breadth first.
+
+    covered: (H, W) bool with at least one covered texel; rings: 1 .. 253.
+
+    Ring ``d`` is the set of uncovered texels at chessboard distance ``d`` from
+    the covered ones (8-connected breadth-first search from them, which on a grid
+    is exactly the chessboard distance transform).  A ring-1 texel's source is its
+    first covered neighbour in ``_OFFSETS`` order, a ring-``d`` texel's the source
+    of its first ring-``d-1`` neighbour, so every source is a covered texel at
+    chessboard distance exactly ``d`` (it is at most ``1 + (d - 1)`` away, and
+    nothing covered is nearer).
+
+    Returns ``(targets, sources, far)``: int64 flat indices (row-major, ``y * W +
+    x``) of the ring texels in ring order and of their source texels, and the
+    (H, W) bool mask of the uncovered texels farther than ``rings``.
+    """
+    if not 1 <= rings <= 253:
+        raise ValueError(f"rings must be in 1..253, got {rings}")
+    hh, ww = covered.shape
+    wp = ww + 2  # a one-texel frame: neighbours never leave the array
+    level = np.full((hh + 2, wp), _BORDER, np.uint8)
+    level[1:-1, 1:-1] = np.where(covered, 0, _FAR)
+    lev = level.ravel()
+    # ring 1: uncovered texels with a covered 8-neighbour (separable 3x3 dilation)
+    dil = np.zeros((hh + 2, wp), bool)
+    dil[1:-1, 1:-1] = covered
+    dil[:, 1:] |= dil[:, :-1].copy()
+    dil[:, :-1] |= dil[:, 1:].copy()
+    dil[1:, :] |= dil[:-1, :].copy()
+    dil[:-1, :] |= dil[1:, :].copy()
+    idx = np.int32 if lev.size < 2**31 else np.int64
+    ring = np.flatnonzero(dil.ravel() & (lev == _FAR)).astype(idx)
+    offs = [idx(dy * wp + dx) for dy, dx in _OFFSETS]
+    src_of = np.empty(lev.size, idx)  # written for ring texels only
+    targets, sources = [], []
+    for d in range(1, rings + 1):
+        if ring.size == 0:
+            break
+        src = np.full(ring.size, -1, idx)
+        for o in offs:
+            nb = ring + o
+            ok = lev[nb] == d - 1
+            ok &= src < 0
+            src[ok] = nb[ok] if d == 1 else src_of[nb[ok]]
+        lev[ring] = d
+        targets.append(ring)
+        sources.append(src)
+        if d < rings:
+            src_of[ring] = src
+            cand = np.concatenate([ring + o for o in offs])
+            cand = cand[lev[cand] == _FAR]
+            # distinct candidates: src_of is scratch at unreached texels; whichever
+            # duplicate's position lands last, each texel is kept exactly once
+            n = np.arange(cand.size, dtype=idx)
+            src_of[cand] = n
+            ring = np.sort(cand[src_of[cand] == n])
+    t = np.concatenate(targets).astype(np.int64) if targets else np.zeros(0, np.int64)
+    s = np.concatenate(sources).astype(np.int64) if sources else np.zeros(0, np.int64)
+
+    def unpad(i: np.ndarray) -> np.ndarray:
+        y, x = np.divmod(i, wp)
+        return (y - 1) * ww + (x - 1)
+
+    return unpad(t), unpad(s), level[1:-1, 1:-1] == _FAR
+
+
+def _base_level(rings: int) -> int:
+    """The finest pyramid level push-pull needs: an aligned block of ``2^k <= rings
+    + 1`` texels around a texel farther than ``rings`` from every covered texel
+    holds no covered texel, so levels below ``k`` contribute nothing there."""
+    return max(0, int(rings + 1).bit_length() - 1)
+
+
+def _push_pull(img: np.ndarray, known: np.ndarray, holes: np.ndarray, base: int = 0
+               ) -> np.ndarray:
+    """Values at the flat indices ``holes``: a coverage-weighted 2x2 pyramid from
+    level ``base`` (blocks of ``2^base`` texels) down to 1x1, every level's
+    unknown texels pulled up from the coarser level by bilinear upsampling, and
+    the holes read bilinearly from level ``base``.  ``img`` must be 0 wherever
+    ``known`` is False."""
+    hh, ww, cc = img.shape
+    b = 1 << base
+    ph, pw = -hh % b, -ww % b
     col = img.astype(np.float32, copy=False)
-    levels = []
+    wgt = known.astype(np.float32)
+    if ph or pw:
+        col = np.pad(col, ((0, ph), (0, pw), (0, 0)))
+        wgt = np.pad(wgt, ((0, ph), (0, pw)))
+    if base:  # block sums, rows first (contiguous reductions)
+        hb, wb = col.shape[0] // b, col.shape[1] // b
+        col = col.reshape(hb, b, -1).sum(axis=1).reshape(hb, wb, b, cc).sum(axis=2)
+        wgt = wgt.reshape(hb, b, -1).sum(axis=1).reshape(hb, wb, b).sum(axis=2)
+    levels = [(col, wgt)]
     while col.shape[0] > 1 or col.shape[1] > 1:
         col = _sum2x2(col)
         wgt = _sum2x2(wgt[:, :, None])[:, :, 0]
@@ -186,24 +275,24 @@ def _push_pull(img: np.ndarray, known: np.ndarray, holes: np.ndarray) -> np.ndar
         with np.errstate(invalid="ignore", divide="ignore"):
             own = col / wgt[:, :, None]
         cur = np.where(wgt[:, :, None] > 0, own, up)
-    # level 0: bilinear taps of the coarser level at the holes only
-    hy, hx = np.divmod(holes, img.shape[1])
-    acc = np.zeros((holes.shape[0], cur.shape[2]), np.float32)
-    for iy, wy in _taps(hy, cur.shape[0]):
-        for ix, wx in _taps(hx, cur.shape[1]):
-            acc += (wy * wx) * cur[iy, ix]
-    return acc
+    # the holes: bilinear lookups of level `base` (texel centres aligned, clamped),
+    # separable: every column of the page first, then two rows per hole
+    (x0, wx0), (x1, wx1) = _taps_scaled(np.arange(ww), b, cur.shape[1])
+    rows = wx0[None, :, None] * cur[:, x0] + wx1[None, :, None] * cur[:, x1]
+    (y0, wy0), (y1, wy1) = _taps_scaled(np.arange(hh), b, cur.shape[0])
+    hy, hx = np.divmod(holes, ww)
+    return (wy0[hy, None] * rows[y0[hy], hx] + wy1[hy, None] * rows[y1[hy], hx]).astype(
+        np.float32, copy=False)
 
 
-def _taps(j: np.ndarray, n_in: int):
-    """The two bilinear taps (index, weight) of 2x upsampling for output indices j:
-    ``2i`` reads ``i - 1`` (1/4) and ``i`` (3/4), ``2i + 1`` reads ``i`` (3/4) and
-    ``i + 1`` (1/4), indices clamped to the input."""
-    i = j // 2
-    odd = (j % 2).astype(bool)
-    other = np.clip(np.where(odd, i + 1, i - 1), 0, n_in - 1)
-    i = np.minimum(i, n_in - 1)
-    return ((i, np.float32(0.75)), (other, np.float32(0.25)))
+def _taps_scaled(j: np.ndarray, b: int, n_in: int):
+    """The two bilinear taps (index, weight) at level-0 texel ``j`` of a level whose
+    texels are ``b`` level-0 texels wide: centre ``(j + 0.5) / b - 0.5``, clamped."""
+    u = (j + 0.5) / b - 0.5
+    i0 = np.floor(u)
+    f = (u - i0).astype(np.float32)
+    i0 = i0.astype(np.int64)
+    return ((np.clip(i0, 0, n_in - 1), 1 - f), (np.clip(i0 + 1, 0, n_in - 1), f))
 
 
 def _sum2x2(a: np.ndarray) -> np.ndarray:

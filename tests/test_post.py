@@ -12,6 +12,7 @@ from gpubake.post import (
     downsample_box,
     fill_gutter,
     quantize_uint8,
+    ring_sources,
     srgb_decode,
     srgb_encode,
 )
@@ -224,6 +225,56 @@ def test_fill_edge_cases():
         fill_gutter(img, np.ones((8, 8), bool))
     with pytest.raises(ValueError):
         fill_gutter(img, np.ones((8, 9), bool), np.full((8, 9), -1))  # covered without chart
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_ring_sources_match_chessboard_distance(seed):
+    """Rings are the chessboard distance transform (scipy's, as the oracle), and
+    every ring texel's source is a covered texel exactly that far away."""
+    from scipy import ndimage
+
+    rng = np.random.default_rng(seed)
+    H, W = int(rng.integers(1, 90)), int(rng.integers(1, 90))
+    covered = rng.random((H, W)) < [0.002, 0.01, 0.05, 0.3, 0.7, 0.95][seed]
+    covered[rng.integers(H), rng.integers(W)] = True
+    rings = int(rng.integers(1, 20))
+    t, s, far = ring_sources(covered, rings)
+    dist = ndimage.distance_transform_cdt(~covered, metric="chessboard")
+    zone = ~covered & (dist <= rings)
+    np.testing.assert_array_equal(np.sort(t), np.flatnonzero(zone))
+    np.testing.assert_array_equal(far, ~covered & (dist > rings))
+    assert np.all(covered.ravel()[s])
+    ty, tx = np.divmod(t, W)
+    sy, sx = np.divmod(s, W)
+    np.testing.assert_array_equal(np.maximum(abs(ty - sy), abs(tx - sx)), dist.ravel()[t])
+    with pytest.raises(ValueError):
+        ring_sources(covered, 0)
+
+
+def test_push_pull_far_texels_smooth_and_bounded():
+    """Texels beyond the rings (push-pull from a coarse base level) stay inside the
+    range of the covered values and vary slowly, for every base level."""
+    from scipy import ndimage
+
+    rng = np.random.default_rng(5)
+    H, W = 150, 97  # not multiples of any block size
+    covered = np.zeros((H, W), bool)
+    img = np.full((H, W, 2), np.nan, np.float32)
+    for _ in range(6):
+        y, x = rng.integers(0, H - 8), rng.integers(0, W - 8)
+        covered[y : y + 8, x : x + 8] = True
+        img[y : y + 8, x : x + 8] = rng.random(2)
+    lo = np.nanmin(img[covered], axis=0)
+    hi = np.nanmax(img[covered], axis=0)
+    for rings in (1, 3, 7, 16, 40):
+        out = fill_gutter(img, covered, rings=rings)
+        assert np.all(np.isfinite(out))
+        assert np.all(out >= lo - 1e-6) and np.all(out <= hi + 1e-6)
+        far = ndimage.distance_transform_cdt(~covered, metric="chessboard") > rings + 2
+        dx = np.abs(np.diff(out, axis=1))[far[:, 1:] & far[:, :-1]]
+        dy = np.abs(np.diff(out, axis=0))[far[1:, :] & far[:-1, :]]
+        if dx.size and dy.size:
+            assert max(dx.max(), dy.max()) < 0.2
 
 
 def test_fill_deterministic():
