@@ -134,12 +134,14 @@ def stats_from_report(rep: dict):
     from gpubake.colour import SceneStats
 
     s = rep["color"]["statistics"]
-    hist = np.asarray(s["histogram"], np.float64)
+    has_hist = s["histogram"] is not None  # only the ward-histogram operator bins
+    hist = np.asarray(s["histogram"] if has_hist else np.zeros(100), np.float64)
     return SceneStats(primaries=s["primaries"], texels=s["texels"], area=s["area"],
                       zero_texels=s["zero_texels"], zero_area=s["zero_area"],
                       log_mean=s["log_mean"] if s["log_mean"] is not None else -np.inf,
                       y_min=s["y_min"], y_max=s["y_max"], hist=hist, hist_lo=s["hist_lo"],
-                      hist_hi=s["hist_hi"], hist_log_mean=s.get("hist_log_mean", s["log_mean"]))
+                      hist_hi=s["hist_hi"], hist_log_mean=s.get("hist_log_mean", s["log_mean"]),
+                      has_histogram=has_hist)
 
 
 def tonemap_points(L: np.ndarray, rep: dict) -> np.ndarray:

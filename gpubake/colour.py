@@ -165,6 +165,9 @@ class SceneStats:
     hist_lo: float
     hist_hi: float
     hist_log_mean: float
+    #: False when the histogram pass was skipped (no operator needed it): ``hist`` is
+    #: then all zeros and ``hist_lo == hist_hi == 0``
+    has_histogram: bool = True
 
     @property
     def positive_area(self) -> float:
@@ -231,37 +234,56 @@ class StatsAccumulator:
             w = np.ones_like(y)
         else:
             w = np.broadcast_to(np.asarray(weights, dtype=np.float64), cov.shape)[cov]
-            if not np.all(np.isfinite(w)) or np.any(w < 0):
-                raise ValueError("texel weights must be finite and >= 0")
+        return y, w
+
+    @staticmethod
+    def _check(y: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        y = np.asarray(y, dtype=np.float64)
+        w = np.asarray(w, dtype=np.float64)
+        if y.shape != w.shape or y.ndim != 1:
+            raise ValueError(f"y {y.shape} and w {w.shape} must be equal-length 1-D arrays")
+        if not np.all(np.isfinite(w)) or np.any(w < 0):
+            raise ValueError("texel weights must be finite and >= 0")
         if not np.all(np.isfinite(y)):
             raise ValueError(f"{int((~np.isfinite(y)).sum())} covered texels have non-finite L")
         return y, w
 
     def add(self, L: np.ndarray, covered: np.ndarray, weights: np.ndarray | None = None) -> None:
         """Pass 1: counts, area, log sum, min and max of one page."""
+        self.add_values(*self._page(L, covered, weights))
+
+    def add_values(self, y: np.ndarray, w: np.ndarray) -> None:
+        """Pass 1 over compact arrays: ``y`` (n,) float64 CIE Y of the covered texels
+        (:func:`luminance` in float64 of the float32 page), ``w`` (n,) their weights."""
         if self._limits is not None:
             raise RuntimeError("pass 1 is over (add_histogram was called)")
-        y, w = self._page(L, covered, weights)
+        y, w = self._check(y, w)
         pos = y > 0.0
+        npos = int(pos.sum())
         self.texels += int(y.size)
         self.area += float(w.sum())
-        self.zero_texels += int(y.size - pos.sum())
-        self.zero_area += float(w[~pos].sum())
-        if pos.any():
-            yp = y[pos]
-            self._logsum += float(np.dot(w[pos], np.log(yp)))
-            self.y_min = min(self.y_min, float(yp.min()))
-            self.y_max = max(self.y_max, float(yp.max()))
+        self.zero_texels += int(y.size - npos)
+        if npos < y.size:
+            self.zero_area += float(w[~pos].sum())
+            y, w = y[pos], w[pos]
+        if npos:
+            self._logsum += float(np.dot(w, np.log(y)))
+            self.y_min = min(self.y_min, float(y.min()))
+            self.y_max = max(self.y_max, float(y.max()))
 
     def add_histogram(
         self, L: np.ndarray, covered: np.ndarray, weights: np.ndarray | None = None
     ) -> None:
         """Pass 2: bin ln Y of one page between the limits fixed by pass 1."""
+        self.add_histogram_values(*self._page(L, covered, weights))
+
+    def add_histogram_values(self, y: np.ndarray, w: np.ndarray) -> None:
+        """Pass 2 over compact arrays (as :meth:`add_values`)."""
         if self._limits is None:
             self._limits = (
                 _hist_limits(self.y_min, self.y_max) if self.y_max > 0 else (0.0, 0.0, 0.0, 0.0)
             )
-        y, w = self._page(L, covered, weights)
+        y, w = self._check(y, w)
         self._pass2_texels += int(y.size)
         bwmin, bwmax, lwmin, lwmax = self._limits
         if bwmax <= bwmin:
@@ -279,7 +301,14 @@ class StatsAccumulator:
         self.hist += np.bincount(idx, weights=ws, minlength=HIST_BINS)
         self._hist_logsum += float(np.dot(ws, b))
 
-    def result(self) -> SceneStats:
+    def result(self, histogram: bool = True) -> SceneStats:
+        """The statistics; ``histogram=False``: pass 2 was skipped on purpose (no
+        operator needs the histogram), see :attr:`SceneStats.has_histogram`."""
+        if not histogram:
+            if self._limits is not None:
+                raise RuntimeError("pass 2 ran: ask for the histogram")
+            self._limits = (0.0, 0.0, 0.0, 0.0)
+            self._pass2_texels = self.texels
         if self._limits is None and self.y_max > 0:
             raise RuntimeError("pass 2 (add_histogram) was not run")
         if self._limits is not None and self._pass2_texels != self.texels:
@@ -311,6 +340,7 @@ class StatsAccumulator:
             hist_lo=bwmin,
             hist_hi=bwmax,
             hist_log_mean=self._hist_logsum / htot if htot > 0 else log_mean,
+            has_histogram=histogram,
         )
 
 
@@ -536,6 +566,9 @@ def ward_lut(
     stats: SceneStats, params: WardHistogramParams = WardHistogramParams(), max_iter: int = 10000
 ) -> WardLUT:
     """Build the histogram-adjustment brightness map (pcond3.c ``mkbrmap``)."""
+    if not stats.has_histogram:
+        raise ValueError("ward-histogram needs the histogram pass (StatsAccumulator.result"
+                         "(histogram=True))")
     ldmax, lddyn = float(params.ldmax), float(params.lddyn)
     ldmin = ldmax / lddyn
     Bldmin, Bldmax = math.log(ldmin), math.log(ldmax)

@@ -91,13 +91,28 @@ def make_baker(scene: Scene, opts: BakeOptions):
         renderer_string(ctx)
 
 
-def texel_weights(layout: Layout, owner: np.ndarray) -> np.ndarray:
-    """World area (m^2) represented by each texel of a page: 1/density^2 of its chart."""
+def face_texel_area(layout: Layout) -> np.ndarray:
+    """(F,) float64 world area (m^2) one texel of each face's chart represents:
+    1/density^2 (the statistics' texel weights)."""
     area = 1.0 / np.maximum(layout.chart_density, 1e-30) ** 2
-    w = np.zeros(owner.shape, np.float64)
-    cov = owner >= 0
-    w[cov] = area[layout.face_chart[owner[cov]]]
-    return w
+    return area[layout.face_chart]
+
+
+def page_values(lum: np.ndarray, owner: np.ndarray, face_area: np.ndarray,
+                primaries: str) -> tuple[np.ndarray, np.ndarray]:
+    """Compact statistics input of one page: ``(y, w)``, (n,) float64 CIE Y
+    (:func:`gpubake.colour.luminance` in float64) and world area of its n covered
+    texels, row-major.  lum (H, W, 3) float32, owner (H, W) int32 (-1 uncovered)."""
+    from .colour import y_weights
+
+    o = owner.ravel()
+    c = o >= 0
+    wr, wg, wb = y_weights(primaries)
+    w64 = np.asarray((wr, wg, wb), np.float64)  # float64 weights: float64 products
+    y = lum[:, :, 0] * w64[0]
+    y += lum[:, :, 1] * w64[1]
+    y += lum[:, :, 2] * w64[2]
+    return y.ravel()[c], face_area[o[c]]
 
 
 # ---------------------------------------------------------------- colour
@@ -366,13 +381,15 @@ def _bake_pages(scene, layout, bake_page, folder: Path, progress, check=None,
     if prepare is not None:
         prepare(scene, layout)
     cover = []
+    face_area = face_texel_area(layout) if stats_acc is not None else None
     for p in range(layout.page_count):
         sl = page_faces(layout, p)
         faces = face_data(scene, layout, sl)
         size = tuple(int(v) for v in layout.page_sizes[p])
         page = bake_page(p, size, faces, sl.start)
         if stats_acc is not None:
-            stats_acc.add(page.luminance, page.covered, texel_weights(layout, page.owner))
+            stats_acc.add_values(*page_values(page.luminance, page.owner, face_area,
+                                              stats_acc.primaries))
         cover.append(int(page.covered.sum()))
         _spill_page(folder, p, page)
         if check is not None:
@@ -399,12 +416,16 @@ def _bake_into(scene, charts, layout, stage, stem, opts, progress, timings, page
     page_cover = _bake_pages(scene, layout, bake_page, full_dir, progress, check, stats_acc)
     timings["bake"] = time.perf_counter() - t
 
-    # statistics, pass 2: the log histogram between the limits pass 1 found
+    # statistics, pass 2: the log histogram between the limits pass 1 found (only for
+    # the operator that uses it)
     t = time.perf_counter()
-    for p in range(layout.page_count):
-        lum, owner = _unspill_page(full_dir, p)
-        stats_acc.add_histogram(lum, owner >= 0, texel_weights(layout, owner))
-    stats = stats_acc.result()
+    histogram = table is None and opts.tonemap == "ward-histogram"
+    if histogram:
+        face_area = face_texel_area(layout)
+        for p in range(layout.page_count):
+            lum, owner = _unspill_page(full_dir, p)
+            stats_acc.add_histogram_values(*page_values(lum, owner, face_area, opts.primaries))
+    stats = stats_acc.result(histogram=histogram)
     colourer = Colourer(opts, stats, table)
     timings["color"] = time.perf_counter() - t
 
@@ -583,7 +604,7 @@ def _stats_dict(stats) -> dict:
                                          "zero_area", "log_mean", "y_min", "y_max",
                                          "hist_lo", "hist_hi")}
     d["log_average"] = float(np.exp(stats.log_mean)) if np.isfinite(stats.log_mean) else 0.0
-    d["histogram"] = np.asarray(stats.hist).tolist()
+    d["histogram"] = np.asarray(stats.hist).tolist() if stats.has_histogram else None
     return d
 
 

@@ -101,6 +101,50 @@ def test_stats_area_weighted_and_streamed():
     np.testing.assert_allclose(s.hist[1:], h[1:] + np.r_[h[0], np.zeros(98)], rtol=1e-9)
 
 
+def test_stats_compact_values_match_pages():
+    """The pipeline's compact path (page_values + add_values, per-face texel areas)
+    gives exactly the statistics of the page path; the histogram pass can be skipped."""
+    from types import SimpleNamespace
+
+    from gpubake.pipeline import face_texel_area, page_values
+
+    rng = np.random.default_rng(4)
+    lay = SimpleNamespace(chart_density=rng.uniform(5, 80, 7),
+                          face_chart=rng.integers(0, 7, 50))
+    fa = face_texel_area(lay)
+    pages = []
+    for _ in range(3):
+        L = np.exp(rng.uniform(-4, 9, (13, 17, 3))).astype(np.float32)
+        L[rng.uniform(size=L.shape[:2]) < 0.1] = 0.0
+        owner = np.where(rng.uniform(size=L.shape[:2]) < 0.7,
+                         rng.integers(0, 50, L.shape[:2]), -1).astype(np.int32)
+        w = np.where(owner >= 0, fa[np.maximum(owner, 0)], 0.0)
+        pages.append((L, owner, w))
+    for primaries in ("rec709", "radiance"):
+        ref = C.accumulate_stats([(L, o >= 0, w) for L, o, w in pages], primaries)
+        acc = C.StatsAccumulator(primaries)
+        acc2 = C.StatsAccumulator(primaries)
+        for L, o, _ in pages:
+            acc.add_values(*page_values(L, o, fa, primaries))
+            acc2.add_values(*page_values(L, o, fa, primaries))
+        for L, o, _ in pages:
+            acc.add_histogram_values(*page_values(L, o, fa, primaries))
+        got = acc.result()
+        assert got == ref and np.array_equal(got.hist, ref.hist) and got.has_histogram
+        nohist = acc2.result(histogram=False)
+        assert not nohist.has_histogram and not nohist.hist.any()
+        assert (nohist.log_mean, nohist.y_min, nohist.y_max, nohist.area) == (
+            ref.log_mean, ref.y_min, ref.y_max, ref.area)
+        assert C.reinhard(np.float32([1.0, 50.0]), nohist).tolist() == \
+            C.reinhard(np.float32([1.0, 50.0]), ref).tolist()
+        with pytest.raises(ValueError, match="histogram pass"):
+            C.ward_lut(nohist)
+    with pytest.raises(ValueError, match="non-finite"):
+        C.StatsAccumulator().add_values(np.array([1.0, np.nan]), np.ones(2))
+    with pytest.raises(ValueError, match="weights"):
+        C.StatsAccumulator().add_values(np.ones(2), np.array([1.0, -1.0]))
+
+
 def test_stats_need_reiterable():
     page = (grey(np.ones((2, 2))), np.ones((2, 2), bool))
     with pytest.raises(TypeError, match="two passes"):

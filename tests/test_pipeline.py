@@ -56,6 +56,9 @@ def test_room_report(room_bake):
     # repeats 4 times over 6 m (capped to fit a 1024 page)
     assert dens["floor"]["min"] > 150
     assert rep["color"]["mode"] == "tonemap" and rep["color"]["operator"] == "reinhard"
+    st = rep["color"]["statistics"]
+    assert st["histogram"] is None  # no operator needs it: the second pass is skipped
+    assert st["texels"] == at["covered_texels"] and st["log_average"] > 0
     for f in rep["outputs"] + at["files"] + at["hdr_files"]:
         assert (out / f).is_file(), f
 
@@ -195,3 +198,13 @@ def test_rebake_replaces_output_and_clears_leftovers(tmp_path):
     assert main(["bake", str(scene), "-o", str(out), "-q", "--texel-size", "0.1"]) == 0
     assert not (out / "stale.txt").exists() and (out / "report.json").is_file()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["o", "q.glb"]
+
+
+def test_ward_histogram_bake_bins_every_positive_texel(tmp_path, room_path):
+    out = tmp_path / "w"
+    assert main(["bake", str(room_path), "-o", str(out), "--tonemap", "ward-histogram",
+                 "--atlas-size", "512", "--texel-size", "0.1", "--no-texture-density",
+                 "-q"]) == 0
+    st = json.loads((out / "report.json").read_text())["color"]["statistics"]
+    assert len(st["histogram"]) == 100 and st["histogram"][0] == 0.0
+    assert sum(st["histogram"]) == pytest.approx(st["area"] - st["zero_area"], rel=1e-9)
