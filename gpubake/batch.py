@@ -11,7 +11,7 @@ JOBS is a folder of ``.glb``/``.gltf`` scenes or a manifest:
 
 Option names are the ``bake`` flags with underscores (``atlas_size``,
 ``texel_size``, ``padding``, ``texture_density``, ``format``, ``tonemap``,
-``exposure``, ``hdr``, ``backend``, ``check``, ``gzip``, ``collision``).
+``exposure``, ``hdr``, ``png``, ``backend``, ``check``, ``gzip``, ``collision``).
 
 Every scene's ``report.json`` carries an ``input_hash``: SHA-256 over the
 gpubake version, the output-relevant options and the content of the scene
@@ -441,6 +441,8 @@ def _check_options(opts) -> None:
         raise OptionError(f"exposure must be > 0, got {opts.exposure}")
     if opts.backend not in ("gl", "reference"):
         raise OptionError(f"backend must be gl or reference, got {opts.backend!r}")
+    if opts.png not in ("fast", "small"):
+        raise OptionError(f"png must be fast or small, got {opts.png!r}")
     if opts.tonemap not in ("reinhard", "exposure", "drago", "ward-histogram"):
         raise OptionError(f"unknown tonemap {opts.tonemap!r}; choose from reinhard, exposure, "
                           "drago, ward-histogram")

@@ -84,6 +84,9 @@ def _add_bake_options(p: argparse.ArgumentParser) -> None:
                         "8-bit steps of the output (default 0.5); 0 disables minimisation")
     p.add_argument("--hdr", action="store_true",
                    help="also write atlas_NNN.exr (linear L, float32 RGB + coverage alpha)")
+    p.add_argument("--png", choices=["fast", "small"], default="fast",
+                   help="atlas PNG encoding: fast (zlib 1, up filter; default) or small "
+                        "(zlib 6, adaptive filters: ~17 %% smaller, ~7x slower to write)")
     p.add_argument("--backend", choices=["gl", "reference"], default="gl",
                    help="gl: OpenGL bake (default); reference: float64 NumPy (slow, exact)")
     p.add_argument("--gl", dest="gl_backend", choices=["auto", "egl", "osmesa"], default="auto",
@@ -127,7 +130,7 @@ def _bake_options(a: argparse.Namespace):
         layout=LayoutOptions(atlas_size=a.atlas_size, texel_size=a.texel_size,
                              padding=a.padding, texture_density=not a.no_texture_density),
         backend=a.backend, gl_backend=a.gl_backend, device=a.device, formats=a.format,
-        tonemap=a.tonemap, exposure=a.exposure, hdr=a.hdr, primaries=a.primaries,
+        tonemap=a.tonemap, exposure=a.exposure, hdr=a.hdr, png=a.png, primaries=a.primaries,
         tonemap_params=_tonemap_params(a),
         false_color=a.false_color or ("generated" if a.fc_max is not None else None),
         fc_max=a.fc_max, fc_steps=a.fc_steps, fc_log=a.fc_log, fc_palette=a.fc_palette,

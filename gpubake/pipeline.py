@@ -45,6 +45,7 @@ class BakeOptions:
     fc_smooth: bool = False
     fc_contours: bool = False
     hdr: bool = False
+    png: str = "fast"  # atlas PNG encoding: "fast" or "small" (images.PNG_COMPRESSION)
     check: bool = False
     gzip: bool = False
     collision: bool = True
@@ -474,7 +475,7 @@ def _bake_into(scene, charts, layout, stage, stem, opts, progress, timings, page
         t_pack += time.perf_counter() - tp
         img = colourer(filled, covered)
         name = f"atlas_{p:03d}.png"
-        writes.append(writer.submit(write_image, str(stage / name), img))
+        writes.append(writer.submit(write_image, str(stage / name), img, opts.png))
         files.append(name)
         if opts.hdr:
             hname = f"atlas_{p:03d}.exr"
@@ -588,15 +589,26 @@ def _minimise(scene, charts, full, full_dir, full_cover, stage, colourer, bake_p
 
 
 def _spill_page(folder: Path, p: int, page: BakedPage) -> None:
-    """Float pages wait on disk between passes: memory does not grow with pages."""
-    np.save(folder / f"{p}.npy", np.concatenate(
-        [page.luminance, page.owner[:, :, None].view(np.float32)], axis=2))
+    """Float pages wait on disk between passes: memory does not grow with pages.
+    One (H, W, 4) float32 array: L and the owner's int32 bits."""
+    lum = page.luminance
+    base = lum.base
+    if (isinstance(base, np.ndarray) and base.dtype == np.float32
+            and base.shape == lum.shape[:2] + (4,) and base.flags.c_contiguous
+            and base.flags.writeable and lum.ctypes.data == base.ctypes.data
+            and lum.strides == base.strides):
+        arr = base  # lum is the RGB of the bake's RGBA read-back buffer: its alpha is free
+    else:
+        arr = np.empty(lum.shape[:2] + (4,), np.float32)
+        arr[:, :, :3] = lum
+    arr[:, :, 3] = page.owner.view(np.float32)
+    np.save(folder / f"{p}.npy", arr)
 
 
 def _unspill_page(folder: Path, p: int) -> tuple[np.ndarray, np.ndarray]:
+    """(L (H, W, 3) float32, owner (H, W) int32): views of one array read back."""
     arr = np.load(folder / f"{p}.npy")
-    return (np.ascontiguousarray(arr[:, :, :3]),
-            np.ascontiguousarray(arr[:, :, 3]).view(np.int32))
+    return arr[:, :, :3], arr[:, :, 3].view(np.int32)
 
 
 def _stats_dict(stats) -> dict:

@@ -57,11 +57,17 @@ def decode_image(data: bytes, ext: str) -> np.ndarray:
     return np.ascontiguousarray(rgb, dtype=np.float32)
 
 
-PNG_COMPRESSION = 3  # zlib level: 3x faster than 6 for ~10 % larger atlases
+#: PNG encodings by name: (zlib level, libpng filter bit mask, 0 = libpng's adaptive
+#: choice).  On a 2048^2 atlas page (llvmpipe machine, BENCHMARKS.md): "fast" 0.22 s
+#: and 4.7 MB, "small" 1.6 s and 3.9 MB (level 3 adaptive: 0.52 s, 4.2 MB).
+PNG_COMPRESSION = {"fast": (1, 0x20), "small": (6, 0)}  # 0x20 = PNG_FILTER_UP
 
 
-def write_image(path: str, pixels: np.ndarray) -> None:
-    """Write (H, W, C) uint8 or float32 pixels (row 0 = top) atomically (temp name + rename)."""
+def write_image(path: str, pixels: np.ndarray, png: str = "fast") -> None:
+    """Write (H, W, C) uint8 or float32 pixels (row 0 = top) atomically (temp name + rename).
+
+    png: the PNG encoding, a key of :data:`PNG_COMPRESSION` (ignored for other formats).
+    """
     import OpenImageIO as oiio
 
     pixels = np.ascontiguousarray(pixels)
@@ -77,7 +83,10 @@ def write_image(path: str, pixels: np.ndarray) -> None:
     if ext.lower() == ".exr":
         spec.attribute("compression", "zip")
     if ext.lower() == ".png":
-        spec.attribute("png:compressionLevel", PNG_COMPRESSION)
+        level, filt = PNG_COMPRESSION[png]
+        spec.attribute("png:compressionLevel", level)
+        if filt:
+            spec.attribute("png:filter", filt)
     if c == 4:
         spec.alpha_channel = 3
     try:

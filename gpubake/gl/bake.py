@@ -153,8 +153,8 @@ class GLBaker:
             vao.release()
             vbo.release()
         w, h = size
-        lum = np.frombuffer(self._lum.read(), np.float32).reshape(h, w, 4)
+        rgba = np.empty((h, w, 4), np.float32)  # writable: the pipeline reuses its alpha
+        self._lum.read_into(rgba)
         owner = np.frombuffer(self._owner.read(), np.int32).reshape(h, w) - 1
         covered = owner >= 0
-        return BakedPage(index=index, luminance=np.ascontiguousarray(lum[:, :, :3]),
-                         covered=covered, owner=owner)
+        return BakedPage(index=index, luminance=rgba[:, :, :3], covered=covered, owner=owner)

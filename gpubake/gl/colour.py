@@ -66,7 +66,7 @@ class GLColour:
         (output "float") or uint8 (outputs "dither" and "round")."""
         h, w = lum.shape[:2]
         self._targets((w, h))
-        self.src.write(np.ascontiguousarray(lum, np.float32).tobytes())
+        self.src.write(np.ascontiguousarray(lum, np.float32))
         self.src.use(0)
         if "u_lum" in self.prog:
             self.prog["u_lum"].value = 0
