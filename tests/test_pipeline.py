@@ -208,3 +208,27 @@ def test_ward_histogram_bake_bins_every_positive_texel(tmp_path, room_path):
     st = json.loads((out / "report.json").read_text())["color"]["statistics"]
     assert len(st["histogram"]) == 100 and st["histogram"][0] == 0.0
     assert sum(st["histogram"]) == pytest.approx(st["area"] - st["zero_area"], rel=1e-9)
+
+
+def test_png_encodings_are_lossless_and_ordered(tmp_path):
+    """--png fast / small: the same pixels back, small is the smaller file."""
+    import OpenImageIO as oiio
+
+    from gpubake.exchange.images import write_image
+
+    rng = np.random.default_rng(0)
+    img = np.repeat(np.repeat(rng.integers(0, 256, (64, 64, 3), np.uint8), 4, 0), 4, 1)
+    img[::7] = rng.integers(0, 256, img[::7].shape, np.uint8)  # some noise
+    sizes = {}
+    for enc in ("fast", "small"):
+        f = tmp_path / f"{enc}.png"
+        write_image(str(f), img, enc)
+        sizes[enc] = f.stat().st_size
+        inp = oiio.ImageInput.open(str(f))
+        back = inp.read_image(format="uint8")
+        inp.close()
+        np.testing.assert_array_equal(back, img)
+    assert sizes["small"] < sizes["fast"]
+    with pytest.raises(ValueError, match="unknown PNG encoding"):
+        write_image(str(tmp_path / "x.png"), img, "tiny")
+    assert not list(tmp_path.glob("x*"))

@@ -70,6 +70,9 @@ def write_image(path: str, pixels: np.ndarray, png: str = "fast") -> None:
     """
     import OpenImageIO as oiio
 
+    if png not in PNG_COMPRESSION:
+        raise ValueError(f"{path}: unknown PNG encoding {png!r}; expected one of "
+                         f"{sorted(PNG_COMPRESSION)}")
     pixels = np.ascontiguousarray(pixels)
     h, w = pixels.shape[:2]
     c = 1 if pixels.ndim == 2 else pixels.shape[2]
