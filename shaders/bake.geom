@@ -1,12 +1,17 @@
 // Conservative rasterization on hardware without the extension.
 //
-// The polygon emitted is the Minkowski sum of the triangle and a texel square
-// (half-size 0.5): the page's bounding box of the triangle grown by 0.5, clipped
-// by the triangle's three edge lines each pushed outwards by the square's support
-// 0.5 * (|nx| + |ny|). A texel centre lies inside it exactly when the texel
-// square touches the triangle; the polygon is grown by COVER_EPS more so that
-// float32 rounding can never lose a texel, and the fragment shader decides
-// exactly (separating-axis test against the true triangle).
+// The region drawn contains the Minkowski sum of the triangle and a texel square
+// (half-size 0.5), so that every texel whose square touches the triangle gets a
+// fragment; the fragment shader then decides exactly (separating-axis test against
+// the true triangle), so the region only has to be large enough, never exact. The
+// support lines are the triangle's three edge lines each pushed outwards by the
+// square's support 0.5 * (|nx| + |ny|), grown by COVER_EPS more so that float32
+// rounding can never lose a texel. Emitted:
+//  * the offset triangle (the intersection of the three support half-planes) when
+//    its tips stay within TIP_MAX texels of their corners: one primitive;
+//  * otherwise (sharp corners, slivers) the exact Minkowski sum: the bounding box
+//    grown by 0.5 clipped by the three support lines, a convex polygon of up to 7
+//    vertices as a strip.
 layout(triangles) in;
 layout(triangle_strip, max_vertices = 8) out;
 
@@ -37,40 +42,16 @@ flat out int g_face;
 flat out int g_mat;
 
 const float COVER_EPS = 1.0 / 256.0;
+// the offset triangle is used when each of its tips is within this many texels (per
+// axis) of its corner: corners of ~20 degrees and wider (its extra area then stays
+// small; llvmpipe's cost is per primitive more than per fragment: ~10 % faster bakes)
+const float TIP_MAX = 4.0;
 
 float cross2(vec2 a, vec2 b) { return a.x * b.y - a.y * b.x; }
 
-void main() {
-    vec2 p0 = v_xy[0], p1 = v_xy[1], p2 = v_xy[2];
-    float a2 = cross2(p1 - p0, p2 - p0);
-    if (a2 == 0.0) return;  // zero area in the lightmap: covers no texel with area > 0
-    float s = a2 > 0.0 ? 1.0 : -1.0;
-
-    vec2 lo = min(min(p0, p1), p2) - vec2(0.5 + COVER_EPS);
-    vec2 hi = max(max(p0, p1), p2) + vec2(0.5 + COVER_EPS);
-    vec2 poly[8];
-    vec2 tmp[8];
-    int n = 4;
-    poly[0] = lo; poly[1] = vec2(hi.x, lo.y); poly[2] = hi; poly[3] = vec2(lo.x, hi.y);
-    vec2 P[3] = vec2[3](p0, p1, p2);
-    for (int e = 0; e < 3; ++e) {
-        vec2 a = P[e], b = P[(e + 1) % 3];
-        vec2 d = b - a;
-        vec2 nrm = s * vec2(d.y, -d.x);  // outward normal (not normalised)
-        float lim = (0.5 + COVER_EPS) * (abs(nrm.x) + abs(nrm.y)) + dot(nrm, a);
-        int m = 0;
-        for (int i = 0; i < n; ++i) {
-            vec2 q = poly[i], r = poly[(i + 1) % n];
-            float fq = dot(nrm, q) - lim, fr = dot(nrm, r) - lim;
-            if (fq <= 0.0) tmp[m++] = q;
-            if ((fq < 0.0 && fr > 0.0) || (fq > 0.0 && fr < 0.0))
-                tmp[m++] = q + (r - q) * (fq / (fq - fr));
-        }
-        n = m;
-        for (int i = 0; i < n; ++i) poly[i] = tmp[i];
-    }
-    if (n < 3) return;
-    // strip order for a convex polygon: 0, 1, n-1, 2, n-2, ...
+// One convex polygon as a triangle strip (order 0, 1, n-1, 2, n-2, ...), every vertex
+// carrying the whole face (flat outputs).
+void emit_polygon(vec2 poly[8], int n, vec2 p0, vec2 p1, vec2 p2) {
     int lo_i = 1, hi_i = n - 1;
     for (int k = 0; k < n; ++k) {
         int idx = (k == 0) ? 0 : ((k % 2 == 1) ? lo_i++ : hi_i--);
@@ -93,4 +74,63 @@ void main() {
         EmitVertex();
     }
     EndPrimitive();
+}
+
+void main() {
+    vec2 p0 = v_xy[0], p1 = v_xy[1], p2 = v_xy[2];
+    float a2 = cross2(p1 - p0, p2 - p0);
+    if (a2 == 0.0) return;  // zero area in the lightmap: covers no texel with area > 0
+    float s = a2 > 0.0 ? 1.0 : -1.0;
+
+    vec2 P[3] = vec2[3](p0, p1, p2);
+    // the three edge lines pushed outwards by the square's support: dot(N[e], x) = C[e]
+    vec2 N[3];
+    float S[3], C[3];
+    for (int e = 0; e < 3; ++e) {
+        vec2 d = P[(e + 1) % 3] - P[e];
+        N[e] = s * vec2(d.y, -d.x);  // outward normal (not normalised)
+        S[e] = (0.5 + COVER_EPS) * (abs(N[e].x) + abs(N[e].y));  // support of the square
+        C[e] = S[e] + dot(N[e], P[e]);
+    }
+    // Their intersection is the offset triangle: it contains the Minkowski sum and is
+    // one primitive instead of up to five; used unless a sharp corner makes its tip
+    // reach far out (then the polygon clipped by the grown bounding box below). Each
+    // tip is solved relative to its corner (small numbers: float32 keeps them exact
+    // to ~1e-6 texel).
+    vec2 V[8];
+    bool compact = true;
+    for (int k = 0; k < 3; ++k) {
+        vec2 na = N[(k + 2) % 3], nb = N[k];  // the edges ending and starting at P[k]
+        float sa = S[(k + 2) % 3], sb = S[k];
+        float det = na.x * nb.y - na.y * nb.x;
+        vec2 t = vec2(sa * nb.y - na.y * sb, na.x * sb - sa * nb.x) / det;
+        V[k] = P[k] + t;
+        compact = compact && max(abs(t.x), abs(t.y)) <= TIP_MAX;
+    }
+    if (compact) {
+        emit_polygon(V, 3, p0, p1, p2);
+        return;
+    }
+    vec2 lo = min(min(p0, p1), p2) - vec2(0.5 + COVER_EPS);
+    vec2 hi = max(max(p0, p1), p2) + vec2(0.5 + COVER_EPS);
+    vec2 poly[8];
+    vec2 tmp[8];
+    int n = 4;
+    poly[0] = lo; poly[1] = vec2(hi.x, lo.y); poly[2] = hi; poly[3] = vec2(lo.x, hi.y);
+    for (int e = 0; e < 3; ++e) {
+        vec2 nrm = N[e];
+        float lim = C[e];
+        int m = 0;
+        for (int i = 0; i < n; ++i) {
+            vec2 q = poly[i], r = poly[(i + 1) % n];
+            float fq = dot(nrm, q) - lim, fr = dot(nrm, r) - lim;
+            if (fq <= 0.0) tmp[m++] = q;
+            if ((fq < 0.0 && fr > 0.0) || (fq > 0.0 && fr < 0.0))
+                tmp[m++] = q + (r - q) * (fq / (fq - fr));
+        }
+        n = m;
+        for (int i = 0; i < n; ++i) poly[i] = tmp[i];
+    }
+    if (n < 3) return;
+    emit_polygon(poly, n, p0, p1, p2);
 }
