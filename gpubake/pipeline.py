@@ -381,21 +381,35 @@ def _bake_pages(scene, layout, bake_page, folder: Path, progress, check=None,
     prepare = getattr(bake_page, "prepare", None)
     if prepare is not None:
         prepare(scene, layout)
-    cover = []
     face_area = face_texel_area(layout) if stats_acc is not None else None
-    for p in range(layout.page_count):
-        sl = page_faces(layout, p)
-        faces = face_data(scene, layout, sl)
-        size = tuple(int(v) for v in layout.page_sizes[p])
-        page = bake_page(p, size, faces, sl.start)
+
+    def finish(p: int, page: BakedPage) -> int:
+        # statistics and spill of page p, on a worker thread while page p + 1 is drawn;
+        # one worker, pages in order: the float sums are deterministic
         if stats_acc is not None:
             stats_acc.add_values(*page_values(page.luminance, page.owner, face_area,
                                               stats_acc.primaries))
-        cover.append(int(page.covered.sum()))
         _spill_page(folder, p, page)
-        if check is not None:
-            check.add(p, size, faces, sl.start, page)
-        progress("bake", p + 1, layout.page_count)
+        return int(page.covered.sum())
+
+    from concurrent.futures import ThreadPoolExecutor
+
+    cover = []
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="gpubake-page") as worker:
+        pending = None
+        for p in range(layout.page_count):
+            sl = page_faces(layout, p)
+            faces = face_data(scene, layout, sl)
+            size = tuple(int(v) for v in layout.page_sizes[p])
+            page = bake_page(p, size, faces, sl.start)
+            if check is not None:
+                check.add(p, size, faces, sl.start, page)
+            if pending is not None:
+                cover.append(pending.result())  # at most two pages in memory
+            pending = worker.submit(finish, p, page)
+            progress("bake", p + 1, layout.page_count)
+        if pending is not None:
+            cover.append(pending.result())
     return cover
 
 
