@@ -1,15 +1,16 @@
 """Reproduce every table of BENCHMARKS.md.
 
     python bench/run.py                      # everything (~1 h on 2 cores)
-    python bench/run.py --only bake error    # some of: bake, error, scale
+    python bench/run.py --only bake error    # some of: bake, error, scale, dask
     python bench/run.py --quick              # smaller, for a smoke run (~10 min)
     python bench/run.py --4m                 # also the 4M-triangle scene (scale)
     python bench/run.py --only --peer --bpy-python PY   # Blender Cycles peer (bench_peer.py)
 
 Each benchmark prints its Markdown tables; the raw numbers go to
 ``--out`` (default ``$TMPDIR/gpubake-bench/results/``) as ``bake.json``, ``error.json``,
-``scale.json`` and all tables together to ``tables.md``. ``LP_NUM_THREADS`` is set
-to the number of CPUs unless already set, before any GL context exists, and printed.
+``scale.json``, ``dask.json`` (``peer.json``) and all tables together to ``tables.md``.
+``LP_NUM_THREADS`` is set to the number of CPUs unless already set, before any GL
+context exists, and printed.
 Generated scenes are cached in ``$TMPDIR/gpubake-bench``.
 """
 
@@ -34,8 +35,8 @@ import bench_bake  # noqa: E402
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--only", nargs="*", choices=["bake", "error", "scale"],
-                    default=["bake", "error", "scale"])
+    ap.add_argument("--only", nargs="*", choices=["bake", "error", "scale", "dask"],
+                    default=["bake", "error", "scale", "dask"])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--4m", dest="four", action="store_true")
     ap.add_argument("--peer", action="store_true",
@@ -73,6 +74,16 @@ def main(argv=None) -> int:
         sizes = ["10k", "100k"] if a.quick else ["10k", "100k", "1M"]
         res = bench_scale.run(sizes, four=a.four, no_uv1=True, repeat=1 if a.quick else 3)
         emit("scale", res, bench_scale.tables(res))
+    if "dask" in a.only:
+        import bench_dask
+
+        try:
+            import dask.distributed  # noqa: F401
+        except ImportError:
+            print("dask: skipped: dask.distributed not installed", flush=True)
+        else:
+            res = bench_dask.run("100k" if a.quick else "1M")
+            emit("dask", res, bench_dask.tables(res))
     if a.peer:
         import bench_peer
 
