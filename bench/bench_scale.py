@@ -1,7 +1,7 @@
 """Scaling: generated scenes of 10k, 100k, 1M (and, with --4m, 4M) triangles.
 
     python bench/bench_scale.py [--sizes 10k 100k 1M] [--4m] [--uv1-only] [--repeat 3]
-                                [--timeout 1200] [--json F]
+                                [--repeat-large 1] [--timeout 1200] [--json F]
 
 Scenes come from :mod:`gpubake.scenegen` (rooms of ``gpubake/data/room.glb`` on a
 grid, every triangle subdivided, attributes interpolated; presets in
@@ -12,8 +12,9 @@ cost per triangle from the cost per texel.
 
 Every bake runs ``gpubake.pipeline.bake`` in a fresh child process (default options,
 ``quiet``) with ``LP_NUM_THREADS`` set explicitly; reported: wall time per stage and
-total (median of ``--repeat`` runs for scenes under 200k triangles and <= 3 rooms, one
-run otherwise), peak RSS of the baking process (``VmHWM``) and of its xatlas workers
+total (median of ``--repeat`` runs for scenes under 200k triangles and <= 3 rooms, of
+``--repeat-large`` runs, default one, otherwise; every run's total is listed), peak RSS
+of the baking process (``VmHWM``) and of its xatlas workers
 (``ru_maxrss`` of the forked workers: includes the pages shared with the parent at
 fork), pages,
 utilisation, layout+pack share of the total. A least-squares fit
@@ -136,12 +137,12 @@ def fit(rows: list[dict]) -> dict:
 
 
 def run(sizes=("10k", "100k", "1M"), four=False, no_uv1=True, repeat=3, timeout=1200.0,
-        cache: Path | None = None) -> dict:
+        cache: Path | None = None, repeat_large: int = 1) -> dict:
     cache = cache or Path(tempfile.gettempdir()) / "gpubake-bench"
     rows = []
     for name, rooms, subdiv, uv1 in cases(list(sizes), four, no_uv1):
         path, info = scene_for(rooms, subdiv, uv1, cache)
-        n = repeat if info["triangles"] < 200_000 and rooms <= 3 else 1
+        n = repeat if info["triangles"] < 200_000 and rooms <= 3 else repeat_large
         runs = []
         for _ in range(n):
             print(f"  {name} uv1={uv1}: baking ({info['triangles']:,} triangles)",
@@ -158,6 +159,7 @@ def run(sizes=("10k", "100k", "1M"), four=False, no_uv1=True, repeat=3, timeout=
         else:
             row["timings"] = {s: median([r["timings"].get(s, 0.0) for r in good])
                               for s in (*STAGES, "total")}
+            row["totals"] = [r["timings"]["total"] for r in good]
             for k in ("pages", "utilisation", "covered", "page_texels", "charts", "faces",
                       "minimisation"):
                 row[k] = good[0].get(k)
@@ -179,24 +181,25 @@ def tables(res: dict) -> str:
     for r in res["rows"]:
         if "error" in r:
             rows.append([r["name"], "yes" if r["uv1"] else "no", r["triangles"], r["error"]]
-                        + [""] * 13)
+                        + [""] * 14)
             continue
         t = r["timings"]
         lp = t["layout"]
         other = t["total"] - sum(t.get(k, 0.0) for k in STAGES if k != "minimise")
         rows.append([r["name"], "yes" if r["uv1"] else "no", r["triangles"], r["runs"],
                      t["load"], t["layout"], t["bake"], t["color"], other, t["pack"],
-                     t["export"], t["total"], f"{100 * lp / t['total']:.1f} %", r["pages"],
+                     t["export"], t["total"],
+                     " / ".join(f"{v:.1f}" for v in r.get("totals", [])),
+                     f"{100 * lp / t['total']:.1f} %", r["pages"],
                      r["covered"],
                      f"{100 * r['utilisation']:.1f} %", r["rss_mb"], r["rss_workers_mb"]])
     out.append(fmt_table(["scene", "TEXCOORD_1", "triangles", "runs", "load s", "layout s",
                           "bake s", "color s", "minimise (+ rest) s", "pack (gutter) s",
-                          "export s", "total s",
+                          "export s", "total s", "totals of the runs s",
                           "layout (charts + rect packing) share", "pages", "covered texels",
                           "utilisation",
                           "peak RSS MB", "xatlas workers peak RSS MB"], rows,
-                         "**Scaling (median wall time per stage; one run for the scenes of "
-                         "more than 3 rooms or 200k triangles)**"))
+                         "**Scaling (median wall time per stage over the runs)**"))
     if res.get("fit"):
         rows = [[s, f["a_s"], f["us_per_triangle"], f["ns_per_texel"]]
                 for s, f in res["fit"].items()]
@@ -212,6 +215,8 @@ def main(argv=None) -> int:
     ap.add_argument("--4m", dest="four", action="store_true", help="also the 4M scene")
     ap.add_argument("--uv1-only", action="store_true", help="skip the scenes without TEXCOORD_1")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--repeat-large", type=int, default=1,
+                    help="runs of the scenes of more than 3 rooms or 200k triangles")
     ap.add_argument("--timeout", type=float, default=1200.0)
     ap.add_argument("--cache", type=Path)
     ap.add_argument("--json", type=Path)
@@ -221,7 +226,7 @@ def main(argv=None) -> int:
         print(tables(json.loads(a.from_json.read_text())))
         return 0
     print(f"LP_NUM_THREADS={set_lp_threads()}")
-    res = run(a.sizes, a.four, not a.uv1_only, a.repeat, a.timeout, a.cache)
+    res = run(a.sizes, a.four, not a.uv1_only, a.repeat, a.timeout, a.cache, a.repeat_large)
     if a.json:
         a.json.write_text(json.dumps(res, indent=1, default=float))
     print(tables(res))

@@ -72,7 +72,8 @@ def main(argv=None) -> int:
         import bench_scale
 
         sizes = ["10k", "100k"] if a.quick else ["10k", "100k", "1M"]
-        res = bench_scale.run(sizes, four=a.four, no_uv1=True, repeat=1 if a.quick else 3)
+        res = bench_scale.run(sizes, four=a.four, no_uv1=True, repeat=1 if a.quick else 3,
+                              repeat_large=1 if a.quick else 3)
         emit("scale", res, bench_scale.tables(res))
     if "dask" in a.only:
         import bench_dask
