@@ -222,7 +222,8 @@ class FaceData:
 class BakedPage:
     """One baked page.
 
-    luminance: (H, W, 3) float32, L in cd/m^2 (0 where not covered).
+    luminance: (H, W, 3) float32, L in cd/m^2 (0 where not covered); the GL baker
+               hands out the RGB view of its RGBA read-back buffer (not C-contiguous).
     covered:   (H, W) bool, texels that some face owns.
     owner:     (H, W) int32, owning face index, -1 where not covered.
     """

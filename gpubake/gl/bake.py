@@ -155,6 +155,8 @@ class GLBaker:
         w, h = size
         rgba = np.empty((h, w, 4), np.float32)  # writable: the pipeline reuses its alpha
         self._lum.read_into(rgba)
-        owner = np.frombuffer(self._owner.read(), np.int32).reshape(h, w) - 1
+        owner = np.empty((h, w), np.int32)
+        self._owner.read_into(owner)
+        owner -= 1  # the attachment holds face index + 1 (0 = not covered)
         covered = owner >= 0
         return BakedPage(index=index, luminance=rgba[:, :, :3], covered=covered, owner=owner)
