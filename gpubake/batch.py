@@ -44,7 +44,7 @@ from .errors import GpubakeError, OptionError, SceneFileError, SceneReferenceErr
 SCENE_SUFFIXES = (".glb", ".gltf")
 # BakeOptions fields that do not change the output (not part of the input hash,
 # not settable per scene / per job).
-_RUNTIME_FIELDS = ("quiet", "gl_backend", "device")
+_RUNTIME_FIELDS = ("quiet", "gl_backend", "device", "page_memory_mb")
 _RUNTIME_LAYOUT_FIELDS = ("workers", "xatlas_timeout_s")
 
 
@@ -441,6 +441,8 @@ def _check_options(opts) -> None:
         raise OptionError(f"exposure must be > 0, got {opts.exposure}")
     if opts.backend not in ("gl", "reference"):
         raise OptionError(f"backend must be gl or reference, got {opts.backend!r}")
+    if opts.page_memory_mb < 0:
+        raise OptionError(f"page_memory_mb must be >= 0, got {opts.page_memory_mb}")
     if opts.png not in ("fast", "small"):
         raise OptionError(f"png must be fast or small, got {opts.png!r}")
     if opts.tonemap not in ("reinhard", "exposure", "drago", "ward-histogram"):

@@ -87,6 +87,9 @@ def _add_bake_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--png", choices=["fast", "small"], default="fast",
                    help="atlas PNG encoding: fast (zlib 1, up filter; default) or small "
                         "(zlib 6, adaptive filters: ~17 %% smaller, ~7x slower to write)")
+    p.add_argument("--page-memory", type=int, default=2048, metavar="MB",
+                   help="float pages kept in memory between the passes (default 2048 MB: "
+                        "a 2048^2 page is 64 MB); the rest wait on disk; 0: all on disk")
     p.add_argument("--backend", choices=["gl", "reference"], default="gl",
                    help="gl: OpenGL bake (default); reference: float64 NumPy (slow, exact)")
     p.add_argument("--gl", dest="gl_backend", choices=["auto", "egl", "osmesa"], default="auto",
@@ -124,13 +127,16 @@ def _bake_options(a: argparse.Namespace):
 
     if a.padding < 0:
         raise OptionError(f"--padding must be >= 0, got {a.padding}")
+    if a.page_memory < 0:
+        raise OptionError(f"--page-memory must be >= 0, got {a.page_memory}")
     if not a.max_error >= 0:
         raise OptionError(f"--max-error must be >= 0, got {a.max_error}")
     return BakeOptions(
         layout=LayoutOptions(atlas_size=a.atlas_size, texel_size=a.texel_size,
                              padding=a.padding, texture_density=not a.no_texture_density),
         backend=a.backend, gl_backend=a.gl_backend, device=a.device, formats=a.format,
-        tonemap=a.tonemap, exposure=a.exposure, hdr=a.hdr, png=a.png, primaries=a.primaries,
+        tonemap=a.tonemap, exposure=a.exposure, hdr=a.hdr, png=a.png, page_memory_mb=a.page_memory,
+        primaries=a.primaries,
         tonemap_params=_tonemap_params(a),
         false_color=a.false_color or ("generated" if a.fc_max is not None else None),
         fc_max=a.fc_max, fc_steps=a.fc_steps, fc_log=a.fc_log, fc_palette=a.fc_palette,

@@ -46,6 +46,7 @@ class BakeOptions:
     fc_contours: bool = False
     hdr: bool = False
     png: str = "fast"  # atlas PNG encoding: "fast" or "small" (images.PNG_COMPRESSION)
+    page_memory_mb: int = 2048  # float pages kept in memory between passes; beyond: disk
     check: bool = False
     gzip: bool = False
     collision: bool = True
@@ -373,11 +374,10 @@ def _json_default(o):
     raise TypeError(type(o))
 
 
-def _bake_pages(scene, layout, bake_page, folder: Path, progress, check=None,
+def _bake_pages(scene, layout, bake_page, store: PageStore, progress, check=None,
                 stats_acc=None) -> list[int]:
-    """Bake every page of ``layout`` into ``folder`` (float pages spilled to disk);
-    returns the covered-texel count of each page."""
-    folder.mkdir(exist_ok=True)
+    """Bake every page of ``layout`` into ``store``; returns the covered-texel count of
+    each page."""
     prepare = getattr(bake_page, "prepare", None)
     if prepare is not None:
         prepare(scene, layout)
@@ -389,7 +389,7 @@ def _bake_pages(scene, layout, bake_page, folder: Path, progress, check=None,
         if stats_acc is not None:
             stats_acc.add_values(*page_values(page.luminance, page.owner, face_area,
                                               stats_acc.primaries))
-        _spill_page(folder, p, page)
+        store.put(p, page)
         return int(page.covered.sum())
 
     from concurrent.futures import ThreadPoolExecutor
@@ -421,14 +421,15 @@ def _bake_into(scene, charts, layout, stage, stem, opts, progress, timings, page
         bake_page, renderer = page_baker, getattr(page_baker, "renderer", "external")
     else:
         bake_page, renderer = make_baker(scene, opts)
-    full_dir = stage / ".float-full"
+    budget = _Budget(max(0, int(opts.page_memory_mb)) << 20)
+    full_store = PageStore(stage / ".float-full", budget)
 
     # pass 1: bake every page at full density, accumulate scene statistics
     t = time.perf_counter()
     stats_acc = colour.StatsAccumulator(opts.primaries)
     minimising = opts.minimise.max_error > 0
     check = None if minimising or not opts.check else CheckAccumulator(scene, layout)
-    page_cover = _bake_pages(scene, layout, bake_page, full_dir, progress, check, stats_acc)
+    page_cover = _bake_pages(scene, layout, bake_page, full_store, progress, check, stats_acc)
     timings["bake"] = time.perf_counter() - t
 
     # statistics, pass 2: the log histogram between the limits pass 1 found (only for
@@ -438,30 +439,32 @@ def _bake_into(scene, charts, layout, stage, stem, opts, progress, timings, page
     if histogram:
         face_area = face_texel_area(layout)
         for p in range(layout.page_count):
-            lum, owner = _unspill_page(full_dir, p)
+            lum, owner = full_store.get(p)
             stats_acc.add_histogram_values(*page_values(lum, owner, face_area, opts.primaries))
     stats = stats_acc.result(histogram=histogram)
     colourer = Colourer(opts, stats, table)
     timings["color"] = time.perf_counter() - t
 
     # minimisation: constant charts to 4x4 blocks, smooth ones to lower densities
-    final, final_dir, mini = layout, full_dir, None
+    final, final_store, mini = layout, full_store, None
     if minimising:
         t = time.perf_counter()
-        final, final_dir, page_cover, mini = _minimise(
-            scene, charts, layout, full_dir, page_cover, stage, colourer, bake_page, opts,
-            progress)
+        final, final_store, page_cover, mini = _minimise(
+            scene, charts, layout, full_store, page_cover, stage, colourer, bake_page, opts,
+            progress, budget)
         if opts.check:
             check = CheckAccumulator(scene, final)
             for p in range(final.page_count):
                 sl = page_faces(final, p)
-                lum, owner = _unspill_page(final_dir, p)
+                lum, owner = final_store.get(p)
                 check.add(p, tuple(int(v) for v in final.page_sizes[p]),
                           face_data(scene, final, sl), sl.start,
                           BakedPage(p, lum, owner >= 0, owner))
         timings["minimise"] = time.perf_counter() - t
-    if final_dir != full_dir:
-        shutil.rmtree(full_dir)  # the minimised pages replace the full-density ones
+    spilled = {"full": full_store.spilled}
+    if final_store is not full_store:
+        full_store.close()  # the minimised pages replace the full-density ones
+        spilled["final"] = final_store.spilled
     layout = final
     npages = layout.page_count
     covered_total = sum(page_cover)
@@ -482,7 +485,8 @@ def _bake_into(scene, charts, layout, stage, stem, opts, progress, timings, page
     writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="gpubake-write")
     writes = []
     for p in range(npages):
-        lum, owner = _unspill_page(final_dir, p)
+        lum, owner = final_store.get(p)
+        final_store.drop(p)  # memory back as the pages are written
         covered = owner >= 0
         tp = time.perf_counter()
         filled = post.fill_gutter(lum, covered)  # charts never mix: no chart map needed
@@ -502,7 +506,7 @@ def _bake_into(scene, charts, layout, stage, stem, opts, progress, timings, page
     for w in writes:
         w.result()  # re-raises a failed write
     writer.shutdown()
-    shutil.rmtree(final_dir)
+    final_store.close()
     timings["color"] += time.perf_counter() - t - t_pack
     timings["pack"] = t_pack
 
@@ -522,6 +526,8 @@ def _bake_into(scene, charts, layout, stage, stem, opts, progress, timings, page
             "utilisation": [c / n for c, n in zip(page_cover, page_texels)],
             "utilisation_overall": covered_total / max(sum(page_texels), 1),
             "covered_texels": covered_total,
+            # float pages that did not fit in --page-memory and went to disk
+            "float_pages_spilled": spilled,
         },
         "layout": {
             "faces": layout.face_count,
@@ -547,14 +553,13 @@ def _bake_into(scene, charts, layout, stage, stem, opts, progress, timings, page
     return report
 
 
-def _minimise(scene, charts, full, full_dir, full_cover, stage, colourer, bake_page, opts,
-              progress):
+def _minimise(scene, charts, full, full_store, full_cover, stage, colourer, bake_page, opts,
+              progress, budget):
     """Choose chart densities from the full bake, bake the minimised layout, verify it
     against the full bake and give charts that miss the bound their density back."""
     from . import minimise
 
-    def full_pages(p):
-        return _unspill_page(full_dir, p)
+    full_pages = full_store.get
 
     display = colourer.display
     dec = minimise.decide(full, charts, full_pages, display, opts.minimise,
@@ -575,14 +580,13 @@ def _minimise(scene, charts, full, full_dir, full_cover, stage, colourer, bake_p
         info["pages_final"] = full.page_count
         info["skipped"] = (f"predicted saving {full_texels - predicted} texels < "
                            f"{opts.minimise.min_saving:.0%} of {full_texels}")
-        return full, full_dir, full_cover, info
+        return full, full_store, full_cover, info
     scale, constant = dec.scale.copy(), dec.constant.copy()
     for attempt in range(3):
         final = pack_charts(scene, charts, opts.layout, scale, constant)
-        final_dir = stage / f".float-final{attempt}"
-        cover = _bake_pages(scene, final, bake_page, final_dir, progress)
-        err = minimise.verify(full, final, charts, full_pages,
-                              lambda p, d=final_dir: _unspill_page(d, p), display)
+        final_store = PageStore(stage / f".float-final{attempt}", budget)
+        cover = _bake_pages(scene, final, bake_page, final_store, progress)
+        err = minimise.verify(full, final, charts, full_pages, final_store.get, display)
         bad = err > opts.minimise.max_error
         if not bad.any() or attempt == 2:
             break
@@ -591,7 +595,7 @@ def _minimise(scene, charts, full, full_dir, full_cover, stage, colourer, bake_p
         scale[bad & constant] = 1.0
         constant[bad] = False
         scale[bad] = np.minimum(1.0, scale[bad] * 2)
-        shutil.rmtree(final_dir)
+        final_store.close()
     reps = final.chart_rep == np.arange(charts.count)
     info.update(constant_charts=int((final.chart_constant & reps).sum()),
                 scaled_charts=int(((final.chart_scale < 1) & ~final.chart_constant & reps).sum()),
@@ -599,30 +603,69 @@ def _minimise(scene, charts, full, full_dir, full_cover, stage, colourer, bake_p
                 verified_max_error_lsb=float(err.max(initial=0.0)),
                 charts_over_bound=int(bad.sum()), pages_final=final.page_count)
     info["texels_saved"] = info["texels_full"] - info["texels_final"]
-    return final, final_dir, cover, info
+    return final, final_store, cover, info
 
 
-def _spill_page(folder: Path, p: int, page: BakedPage) -> None:
-    """Float pages wait on disk between passes: memory does not grow with pages.
-    One (H, W, 4) float32 array: L and the owner's int32 bits."""
-    lum = page.luminance
-    base = lum.base
-    if (isinstance(base, np.ndarray) and base.dtype == np.float32
-            and base.shape == lum.shape[:2] + (4,) and base.flags.c_contiguous
-            and base.flags.writeable and lum.ctypes.data == base.ctypes.data
-            and lum.strides == base.strides):
-        arr = base  # lum is the RGB of the bake's RGBA read-back buffer: its alpha is free
-    else:
-        arr = np.empty(lum.shape[:2] + (4,), np.float32)
-        arr[:, :, :3] = lum
-    arr[:, :, 3] = page.owner.view(np.float32)
-    np.save(folder / f"{p}.npy", arr)
+class _Budget:
+    """Bytes of float pages the page stores of one bake may still keep in memory."""
+
+    def __init__(self, total: int) -> None:
+        self.left = total
 
 
-def _unspill_page(folder: Path, p: int) -> tuple[np.ndarray, np.ndarray]:
-    """(L (H, W, 3) float32, owner (H, W) int32): views of one array read back."""
-    arr = np.load(folder / f"{p}.npy")
-    return arr[:, :, :3], arr[:, :, 3].view(np.int32)
+class PageStore:
+    """Float pages between passes: kept in memory while a shared byte budget lasts
+    (``--page-memory``), spilled to ``folder`` beyond it, so memory does not grow
+    with the page count and fast disks are not needed for scenes that fit.
+
+    A page is one (H, W, 4) float32 array: L and the owner's int32 bits. ``put`` is
+    called from the bake's worker thread, ``get`` after the pages are baked.
+    """
+
+    def __init__(self, folder: Path, budget: _Budget) -> None:
+        self.folder = folder
+        self.budget = budget
+        self._mem: dict[int, np.ndarray] = {}
+        self.spilled = 0
+
+    def put(self, p: int, page: BakedPage) -> None:
+        lum = page.luminance
+        base = lum.base
+        if (isinstance(base, np.ndarray) and base.dtype == np.float32
+                and base.shape == lum.shape[:2] + (4,) and base.flags.c_contiguous
+                and base.flags.writeable and lum.ctypes.data == base.ctypes.data
+                and lum.strides == base.strides):
+            arr = base  # lum is the RGB of the bake's RGBA read-back buffer: its alpha is free
+        else:
+            arr = np.empty(lum.shape[:2] + (4,), np.float32)
+            arr[:, :, :3] = lum
+        arr[:, :, 3] = page.owner.view(np.float32)
+        if arr.nbytes <= self.budget.left:
+            self.budget.left -= arr.nbytes
+            self._mem[p] = arr
+            return
+        self.folder.mkdir(exist_ok=True)
+        np.save(self.folder / f"{p}.npy", arr)
+        self.spilled += 1
+
+    def get(self, p: int) -> tuple[np.ndarray, np.ndarray]:
+        """(L (H, W, 3) float32, owner (H, W) int32): views of the stored array."""
+        arr = self._mem.get(p)
+        if arr is None:
+            arr = np.load(self.folder / f"{p}.npy")
+        return arr[:, :, :3], arr[:, :, 3].view(np.int32)
+
+    def drop(self, p: int) -> None:
+        """Forget page ``p`` (its memory goes back to the budget)."""
+        arr = self._mem.pop(p, None)
+        if arr is not None:
+            self.budget.left += arr.nbytes
+        (self.folder / f"{p}.npy").unlink(missing_ok=True)
+
+    def close(self) -> None:
+        for p in list(self._mem):
+            self.drop(p)
+        shutil.rmtree(self.folder, ignore_errors=True)
 
 
 def _stats_dict(stats) -> dict:

@@ -232,3 +232,63 @@ def test_png_encodings_are_lossless_and_ordered(tmp_path):
     with pytest.raises(ValueError, match="unknown PNG encoding"):
         write_image(str(tmp_path / "x.png"), img, "tiny")
     assert not list(tmp_path.glob("x*"))
+
+
+def test_page_store_budget_spills_and_returns_memory(tmp_path):
+    from gpubake.pipeline import PageStore, _Budget
+    from gpubake.stages import BakedPage
+
+    rng = np.random.default_rng(1)
+
+    def page(i):
+        rgba = rng.random((8, 16, 4)).astype(np.float32)
+        owner = rng.integers(-1, 50, (8, 16)).astype(np.int32)
+        return BakedPage(i, rgba[:, :, :3], owner >= 0, owner), rgba[:, :, :3].copy(), owner
+
+    budget = _Budget(2 * 8 * 16 * 16)  # room for two pages
+    store = PageStore(tmp_path / "spill", budget)
+    kept = {}
+    for i in range(3):
+        pg, lum, owner = page(i)
+        store.put(i, pg)
+        kept[i] = (lum, owner)
+    assert store.spilled == 1 and budget.left == 0 and (tmp_path / "spill" / "2.npy").is_file()
+    for i, (lum, owner) in kept.items():
+        got_l, got_o = store.get(i)
+        np.testing.assert_array_equal(got_l, lum)
+        np.testing.assert_array_equal(got_o, owner)
+    store.drop(0)
+    assert budget.left == 8 * 16 * 16
+    store.close()
+    assert budget.left == 2 * 8 * 16 * 16 and not (tmp_path / "spill").exists()
+
+
+def test_pages_in_memory_or_on_disk_give_the_same_bytes(tmp_path, room_path):
+    outs = {}
+    for mb in (0, 4096):
+        out = tmp_path / f"m{mb}"
+        assert main(["bake", str(room_path), "-o", str(out), "--atlas-size", "512",
+                     "--texel-size", "0.1", "--no-texture-density", "--hdr",
+                     "--page-memory", str(mb), "-q"]) == 0
+        rep = json.loads((out / "report.json").read_text())
+        outs[mb] = (out, rep)
+    (a, ra), (b, rb) = outs[0], outs[4096]
+    n = ra["atlases"]["count"]
+    assert ra["atlases"]["float_pages_spilled"]["full"] >= n
+    assert sum(rb["atlases"]["float_pages_spilled"].values()) == 0
+    files = sorted(p.name for p in a.iterdir() if p.name != "report.json")
+    assert files == sorted(p.name for p in b.iterdir() if p.name != "report.json")
+    import OpenImageIO as oiio
+
+    for f in files:
+        if f.endswith(".exr"):  # its header holds a time stamp: compare the pixels
+            px = []
+            for d in (a, b):
+                inp = oiio.ImageInput.open(str(d / f))
+                px.append(inp.read_image(format="float"))
+                inp.close()
+            assert px[0].tobytes() == px[1].tobytes(), f
+        else:
+            assert (a / f).read_bytes() == (b / f).read_bytes(), f
+    assert any(f.endswith(".exr") for f in files)
+    assert not [p for p in a.iterdir() if p.name.startswith(".")]
