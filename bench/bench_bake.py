@@ -45,7 +45,11 @@ if str(ROOT) not in sys.path:
 
 
 def set_lp_threads() -> str:
-    """LP_NUM_THREADS for llvmpipe: explicit, before any GL context exists."""
+    """LP_NUM_THREADS for llvmpipe: explicit, before any GL context exists; and, as the
+    command line does, freed memory kept in the process (gpubake.memory)."""
+    from gpubake.memory import tune_process_memory
+
+    tune_process_memory()
     os.environ.setdefault("LP_NUM_THREADS", str(os.cpu_count() or 1))
     return os.environ["LP_NUM_THREADS"]
 

@@ -48,7 +48,9 @@ STAGES = ("load", "layout", "bake", "color", "minimise", "pack", "export")
 
 _CHILD = r"""
 import json, resource, sys, time
+from gpubake.memory import tune_process_memory
 from gpubake.pipeline import BakeOptions, bake
+tune_process_memory()  # as the command line does
 t = time.perf_counter()
 rep = bake(sys.argv[1], sys.argv[2], BakeOptions(quiet=True))
 wall = time.perf_counter() - t

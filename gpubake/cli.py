@@ -241,6 +241,9 @@ def _version() -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     a = ap.parse_args(argv)
+    from .memory import tune_process_memory
+
+    tune_process_memory()  # pages reuse the memory of the previous page (gpubake.memory)
     try:
         return a.func(a)
     except GpubakeError as exc:

@@ -64,7 +64,9 @@ def in_gl_thread(fn, *args, **kwargs):
 
 def _context(gl_backend: str, device: int | None):
     from .gl.context import get_context
+    from .memory import tune_process_memory
 
+    tune_process_memory()  # this worker bakes page after page (gpubake.memory)
     ctx = get_context(gl_backend, device)
     if getattr(ctx, "gc_mode", "auto") is None:
         ctx.gc_mode = "auto"  # a long-lived worker releases each scene's textures

@@ -231,6 +231,9 @@ def apply_lp_num_threads(environ, suggested: int | None) -> None:
 
 def worker_main(cfg_dict: dict, slot: int, parent_pid: int) -> None:
     """Entry point of a worker process."""
+    from ..memory import tune_process_memory
+
+    tune_process_memory()
     _die_with_parent(parent_pid)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the service stops its workers itself
     cfg = ServiceConfig.from_dict(cfg_dict)
