@@ -96,8 +96,9 @@ def make_baker(scene: Scene, opts: BakeOptions):
 def face_texel_area(layout: Layout) -> np.ndarray:
     """(F,) float64 world area (m^2) one texel of each face's chart represents:
     1/density^2 (the statistics' texel weights)."""
-    area = 1.0 / np.maximum(layout.chart_density, 1e-30) ** 2
-    return area[layout.face_chart]
+    from .layout import world_area_per_texel
+
+    return world_area_per_texel(None, layout)[layout.face_chart]
 
 
 def page_values(lum: np.ndarray, owner: np.ndarray, face_area: np.ndarray,
