@@ -117,6 +117,27 @@ def fmt_table(headers: list[str], rows: list[list], title: str | None = None) ->
     return "\n".join(out)
 
 
+def add_json_args(ap) -> None:
+    """The ``--json F`` / ``--from-json F`` options every benchmark has."""
+    ap.add_argument("--json", type=Path, help="also write the raw numbers to this file")
+    ap.add_argument("--from-json", type=Path, help="only print the tables of a saved run")
+
+
+def print_saved(a, tables) -> bool:
+    """``--from-json``: print the tables of a saved run; True if it did."""
+    if a.from_json:
+        print(tables(json.loads(a.from_json.read_text())))
+        return True
+    return False
+
+
+def emit(res: dict, tables, json_path) -> None:
+    """Write ``res`` to ``--json`` (if given) and print its tables."""
+    if json_path:
+        json_path.write_text(json.dumps(res, indent=1, default=float))
+    print(tables(res))
+
+
 def median(xs):
     return statistics.median(xs) if xs else float("nan")
 
@@ -430,19 +451,15 @@ def main(argv=None) -> int:
     ap.add_argument("--large", default="1M", help="scenegen preset, or 'none'")
     ap.add_argument("--reference-pages", type=int, default=2)
     ap.add_argument("--no-room-reference", action="store_true")
-    ap.add_argument("--json", type=Path)
-    ap.add_argument("--from-json", type=Path, help="only print the tables of a saved run")
+    add_json_args(ap)
     a = ap.parse_args(argv)
-    if a.from_json:
-        print(tables(json.loads(a.from_json.read_text())))
+    if print_saved(a, tables):
         return 0
     lp = set_lp_threads()
     print(f"LP_NUM_THREADS={lp}")
     res = run(a.repeat, None if a.large == "none" else a.large, a.reference_pages,
               not a.no_room_reference)
-    if a.json:
-        a.json.write_text(json.dumps(res, indent=1))
-    print(tables(res))
+    emit(res, tables, a.json)
     return 0
 
 

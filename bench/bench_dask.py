@@ -30,7 +30,15 @@ for p in (ROOT, HERE):
     if str(p) not in sys.path:
         sys.path.insert(0, str(p))
 
-from bench_bake import fmt_table, machine, renderer, set_lp_threads  # noqa: E402
+from bench_bake import (  # noqa: E402
+    add_json_args,
+    emit,
+    fmt_table,
+    machine,
+    print_saved,
+    renderer,
+    set_lp_threads,
+)
 
 STAGES = ("load", "layout", "bake", "color", "minimise", "pack", "export")
 
@@ -116,11 +124,9 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, nargs="*", default=[1, 2])
     ap.add_argument("--timeout", type=float, default=1200.0)
     ap.add_argument("--cache", type=Path)
-    ap.add_argument("--json", type=Path)
-    ap.add_argument("--from-json", type=Path, help="only print the tables of a saved run")
+    add_json_args(ap)
     a = ap.parse_args(argv)
-    if a.from_json:
-        print(tables(json.loads(a.from_json.read_text())))
+    if print_saved(a, tables):
         return 0
     try:
         import dask.distributed  # noqa: F401
@@ -129,9 +135,7 @@ def main(argv=None) -> int:
         return 0
     print(f"LP_NUM_THREADS={set_lp_threads()}")
     res = run(a.size, a.workers, a.timeout, a.cache)
-    if a.json:
-        a.json.write_text(json.dumps(res, indent=1, default=float))
-    print(tables(res))
+    emit(res, tables, a.json)
     return 0
 
 

@@ -502,6 +502,8 @@ def tables(res: dict) -> str:
 
 
 def main(argv=None) -> int:
+    from bench_bake import add_json_args, emit, print_saved
+
     if argv is None:
         argv = sys.argv[1:]
     if argv[:1] == ["--child"]:
@@ -521,11 +523,9 @@ def main(argv=None) -> int:
     ap.add_argument("--margin-type", default="EXTEND", choices=["EXTEND", "ADJACENT_FACES"])
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--keep", type=Path, help="keep the exchange files in this folder")
-    ap.add_argument("--json", type=Path)
-    ap.add_argument("--from-json", type=Path, help="only print the tables of a saved run")
+    add_json_args(ap)
     a = ap.parse_args(argv)
-    if a.from_json:
-        print(tables(json.loads(a.from_json.read_text())))
+    if print_saved(a, tables):
         return 0
     python = bpy_python(a.bpy_python)
     version = bpy_probe(python)
@@ -538,9 +538,7 @@ def main(argv=None) -> int:
     print(f"LP_NUM_THREADS={set_lp_threads()}; Blender {version} via {python}", flush=True)
     res = run(a.scene, python, a.points, a.repeat, tuple(a.samples), a.seed, a.keep,
               a.margin_type)
-    if a.json:
-        a.json.write_text(json.dumps(res, indent=1, default=float))
-    print(tables(res))
+    emit(res, tables, a.json)
     return 0
 
 

@@ -42,7 +42,16 @@ if str(ROOT) not in sys.path:
 if str(HERE) not in sys.path:
     sys.path.insert(0, str(HERE))
 
-from bench_bake import fmt_table, machine, median, renderer, set_lp_threads  # noqa: E402
+from bench_bake import (  # noqa: E402
+    add_json_args,
+    emit,
+    fmt_table,
+    machine,
+    median,
+    print_saved,
+    renderer,
+    set_lp_threads,
+)
 
 STAGES = ("load", "layout", "bake", "color", "minimise", "pack", "export")
 
@@ -221,17 +230,13 @@ def main(argv=None) -> int:
                     help="runs of the scenes of more than 3 rooms or 200k triangles")
     ap.add_argument("--timeout", type=float, default=1200.0)
     ap.add_argument("--cache", type=Path)
-    ap.add_argument("--json", type=Path)
-    ap.add_argument("--from-json", type=Path, help="only print the tables of a saved run")
+    add_json_args(ap)
     a = ap.parse_args(argv)
-    if a.from_json:
-        print(tables(json.loads(a.from_json.read_text())))
+    if print_saved(a, tables):
         return 0
     print(f"LP_NUM_THREADS={set_lp_threads()}")
     res = run(a.sizes, a.four, not a.uv1_only, a.repeat, a.timeout, a.cache, a.repeat_large)
-    if a.json:
-        a.json.write_text(json.dumps(res, indent=1, default=float))
-    print(tables(res))
+    emit(res, tables, a.json)
     return 0
 
 
