@@ -62,23 +62,20 @@ def in_gl_thread(fn, *args, **kwargs):
     return _gl_pool().submit(fn, *args, **kwargs).result()
 
 
-def _context(gl_backend: str, device: int | None):
-    from .gl.context import get_context
+def _session(gl_backend: str, device: int | None):
+    """This worker process's GL session (created once, on the GL thread; the worker
+    process owns it for its life)."""
+    from .gl.session import shared_session
     from .memory import tune_process_memory
 
     tune_process_memory()  # this worker bakes page after page (gpubake.memory)
-    ctx = get_context(gl_backend, device)
-    if getattr(ctx, "gc_mode", "auto") is None:
-        ctx.gc_mode = "auto"  # a long-lived worker releases each scene's textures
-    return ctx
+    return shared_session(gl_backend, device)
 
 
 def _worker_renderer(gl_backend: str, device: int | None) -> str:
     def probe():
-        from .gl.context import renderer_string
-
         try:
-            return renderer_string(_context(gl_backend, device))
+            return _session(gl_backend, device).renderer
         except GpubakeError as exc:
             return f"error: {exc}"
 
@@ -105,10 +102,9 @@ def _page_task(shading: _SceneShading, index: int, size: tuple[int, int], faces,
 
         bake = _BAKERS.get(shading.token)
         if bake is None:
-            if opts.backend != "reference":
-                _context(opts.gl_backend, opts.device)
+            gl = _session(opts.gl_backend, opts.device) if opts.backend != "reference" else None
             bake, _ = make_baker(SimpleNamespace(materials=shading.materials,
-                                                 textures=shading.textures), opts)
+                                                 textures=shading.textures), opts, gl)
             while len(_BAKERS) >= _MAX_BAKERS:
                 _BAKERS.pop(next(iter(_BAKERS)))
             _BAKERS[shading.token] = bake
@@ -143,7 +139,7 @@ def _safe_rel(name: str) -> PurePosixPath:
 
 def _scene_task(payload: dict) -> dict:
     """Bake one scene shipped as bytes; return the output folder's files as bytes."""
-    from .batch import run_bake
+    from .pipeline import bake
 
     t0 = time.perf_counter()
     tmp = Path(tempfile.mkdtemp(prefix="gpubake-dask-"))
@@ -157,10 +153,10 @@ def _scene_task(payload: dict) -> dict:
         opts = payload["opts"]
 
         def work():
-            _context(opts.gl_backend, opts.device)
+            gl = _session(opts.gl_backend, opts.device) if opts.backend != "reference" else None
             with _allow_children():
-                return run_bake(src / _safe_rel(payload["scene"]), out, opts,
-                                extra_report=payload.get("extra_report"))
+                return bake(src / _safe_rel(payload["scene"]), out, opts, gl=gl,
+                            extra_report=payload.get("extra_report"))
 
         try:
             report = in_gl_thread(work)
@@ -278,18 +274,19 @@ class DaskPageBaker:
         self._futures.clear()
 
 
-def bake_distributed(scene_path, outdir, opts, address: str,
+def bake_distributed(scene_path, outdir, opts, address: str, *, overwrite: bool = False,
                      extra_report: dict | None = None, client=None) -> dict:
-    """Bake one scene with its pages baked on the Dask cluster at ``address``."""
-    from .batch import run_bake
+    """Bake one scene with its pages baked on the Dask cluster at ``address`` (the
+    colour, pack and export stages run here, as :func:`gpubake.pipeline.bake`)."""
+    from .pipeline import bake
 
     own = client is None
     client = client or connect(address)
     try:
         baker = DaskPageBaker(client, opts)
         try:
-            return run_bake(scene_path, outdir, opts, extra_report=extra_report,
-                            page_baker=baker)
+            return bake(scene_path, outdir, opts, overwrite=overwrite,
+                        extra_report=extra_report, page_baker=baker)
         finally:
             baker.close()
     finally:
@@ -305,19 +302,17 @@ def _payload(item: dict) -> dict:
         p = base / f["file"]
         if p.is_file():
             files[f["file"]] = p.read_bytes()
-    from .batch import batch_extra_report
-
     return {"scene": os.path.relpath(scene.resolve(), base).replace(os.sep, "/"),
             "files": files, "opts": replace(item["opts"], quiet=True),
-            "extra_report": batch_extra_report(item), "origin": str(scene.parent)}
+            "extra_report": item.get("extra_report"), "origin": str(scene.parent)}
 
 
-def _write_output(item: dict, result: dict) -> None:
-    from .pipeline import _commit_dir, _stage_dir
+def _write_output(item: dict, result: dict, overwrite: bool) -> None:
+    """Write a worker's files into the item's output folder (checked, staged, swapped)."""
+    from .outdir import check_target, json_bytes, staged
 
-    outdir = Path(item["output"])
-    stage = _stage_dir(outdir)
-    try:
+    outdir = check_target(item["output"], overwrite=overwrite, flag="output")
+    with staged(outdir) as stage:
         for rel, data in result["files"].items():
             target = stage / _safe_rel(rel)
             target.parent.mkdir(parents=True, exist_ok=True)
@@ -325,26 +320,32 @@ def _write_output(item: dict, result: dict) -> None:
                 report = json.loads(data)
                 report.setdefault("input", {})["file"] = item["scene"]
                 result["report"] = report
-                data = json.dumps(report, indent=2).encode()
+                data = json_bytes(report)
             target.write_bytes(data)
-        _commit_dir(stage, outdir)
-    except BaseException:
-        shutil.rmtree(stage, ignore_errors=True)
-        raise
 
 
-def bake_batch_dask(address: str, items: list[dict], indices: list[int],
-                    client=None) -> Iterator[tuple[int, dict]]:
-    """Bake planned batch items on the cluster; yields (index, {"report"} | {"error"})."""
-    from distributed import as_completed
+class DaskSceneExecutor:
+    """A batch executor (:class:`gpubake.batch.Executor`): one Dask task per scene.
 
-    if not items:
-        return
-    own = client is None
-    client = client or connect(address)
-    try:
+    The client ships the scene file and the files it references to a worker, the
+    worker bakes into a temporary folder and returns the files, and the client writes
+    them into the output folder (:mod:`gpubake.outdir`): no shared file system."""
+
+    def __init__(self, address: str, client=None) -> None:
+        self.address = address
+        self.name = f"dask {address}"
+        self._own = client is None
+        self.client = client or connect(address)
+
+    def run(self, items: list[tuple[int, dict]], stage=None, *, overwrite: bool = False
+            ) -> Iterator[tuple[int, dict]]:
+        from distributed import as_completed
+
+        if not items:
+            return
+        client = self.client
         nworkers = max(len(client.scheduler_info().get("workers", {})), 1)
-        pending = list(zip(indices, items))
+        pending = list(items)
         futs: dict[Any, tuple[int, dict]] = {}
         ac = as_completed()
 
@@ -362,18 +363,22 @@ def bake_batch_dask(address: str, items: list[dict], indices: list[int],
             try:
                 result = fut.result()
                 if "files" in result:
-                    _write_output(item, result)
+                    _write_output(item, result, overwrite)
                     result = {"report": result["report"]}
             except Exception as exc:  # noqa: BLE001 - one bad scene fails only itself
                 code = exc.exit_code if isinstance(exc, GpubakeError) else 1
-                result = {"error": f"{type(exc).__name__}: {exc}", "exit_code": code}
+                msg = str(exc) if isinstance(exc, GpubakeError) else (
+                    f"{type(exc).__name__}: {exc}")
+                result = {"error": msg, "exit_code": code}
             fut.release()
             if pending:
                 submit_next()
             yield i, result
-    finally:
-        if own:
-            client.close()
+
+    def close(self) -> None:
+        if self._own:
+            self.client.close()
 
 
-__all__ = ["DaskPageBaker", "bake_batch_dask", "bake_distributed", "connect", "in_gl_thread"]
+__all__ = ["DaskPageBaker", "DaskSceneExecutor", "bake_distributed", "connect",
+           "in_gl_thread"]

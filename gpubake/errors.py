@@ -45,3 +45,27 @@ class LayoutError(GpubakeError):
     """The lightmap layout could not be made (e.g. a chart larger than a page)."""
 
     exit_code = 7
+
+
+class OutputWriteError(GpubakeError):
+    """Writing the output failed: no space left on the device, permission denied, a
+    read-only file system. The previous output is left as it was."""
+
+    exit_code = 8
+
+
+#: Every exit code of the command line (README, "Exit codes").
+EXIT_CODES = {
+    0: "ok",
+    1: "internal error (a bug: please report it), or some scenes of a batch failed",
+    2: "bad option, option combination, false-colour table or output folder",
+    3: "unreadable, truncated, corrupt or non-glTF scene file",
+    4: "broken reference (index that does not exist, missing file, URI escaping the "
+       "scene's folder)",
+    5: "invalid data (NaN/Inf, negative illuminance, count mismatch, index out of range, "
+       "missing attribute)",
+    6: "no OpenGL context",
+    7: "layout failure",
+    8: "the output could not be written (no space left on the device, permission denied)",
+    130: "interrupted (Ctrl-C); the previous output is left as it was",
+}

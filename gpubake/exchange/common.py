@@ -15,12 +15,8 @@
 
 from __future__ import annotations
 
-import contextlib
-import gzip as _gzip
 import math
 import os
-import tempfile
-from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -326,31 +322,12 @@ def fovs_for_window(fov_min: float, width: int, height: int) -> tuple[float, flo
 # ---------------------------------------------------------------- files
 
 
-@contextlib.contextmanager
-def atomic_output(path: str, *, gzip: bool = False) -> Iterator:
-    """Binary file object writing to a temp name beside ``path``; renamed to
-    ``path`` only when the block succeeds (removed otherwise).
+def atomic_output(path: str, *, gzip: bool = False):
+    """Binary file object writing to a temporary name beside ``path``, renamed when the
+    block succeeds: :func:`gpubake.outdir.atomic_file` (the one atomic writer)."""
+    from ..outdir import atomic_file
 
-    With ``gzip=True`` the data is gzip-compressed (no name, mtime 0:
-    reproducible bytes).
-    """
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp", dir=folder)
-    try:
-        with os.fdopen(fd, "wb") as raw:
-            if gzip:
-                with _gzip.GzipFile(
-                    filename="", mode="wb", fileobj=raw, compresslevel=6, mtime=0
-                ) as gz:
-                    yield gz
-            else:
-                yield raw
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    return atomic_file(path, gzip=gzip)
 
 
 def vrml_string(s: str) -> str:

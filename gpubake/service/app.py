@@ -440,7 +440,7 @@ def create_app(cfg: ServiceConfig, start_workers: bool = True) -> FastAPI:
         return _job_json(row)
 
     def _check_scene(cfg: ServiceConfig, path: Path, job_id: str) -> None:
-        from ..batch import preflight
+        from ..exchange.preflight import preflight
 
         try:
             pf = preflight(path, strict=True)

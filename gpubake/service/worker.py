@@ -91,15 +91,16 @@ def clean_partials(job_dir: Path) -> None:
     """Remove temporary folders a killed bake left beside ``out``."""
     for p in job_dir.glob(".out.*"):
         shutil.rmtree(p, ignore_errors=True)
-    for p in job_dir.glob("result.zip.tmp*"):
+    for p in [*job_dir.glob("result.zip.tmp*"), *job_dir.glob(".result.zip.*.tmp")]:
         p.unlink(missing_ok=True)
 
 
 def zip_output(out: Path, dest: Path) -> list[str]:
     """Zip ``out``'s files (relative POSIX names only, no links) atomically into ``dest``."""
-    tmp = dest.with_name(dest.name + f".tmp{os.getpid()}")
+    from ..outdir import atomic_file
+
     names = []
-    with zipfile.ZipFile(tmp, "w") as z:
+    with atomic_file(dest) as f, zipfile.ZipFile(f, "w") as z:
         for p in sorted(out.rglob("*")):
             if p.is_symlink() or not p.is_file():
                 continue
@@ -109,7 +110,6 @@ def zip_output(out: Path, dest: Path) -> list[str]:
             kind = zipfile.ZIP_STORED if p.suffix.lower() in _STORED else zipfile.ZIP_DEFLATED
             z.write(p, str(rel), compress_type=kind)
             names.append(str(rel))
-    os.replace(tmp, dest)
     return names
 
 
@@ -121,12 +121,14 @@ class LimitedBaker:
     def __init__(self, cfg: ServiceConfig, opts) -> None:
         self.cfg = cfg
         self.opts = opts
+        self.gl = None
         if opts.backend == "reference":
             self.renderer = "numpy-reference (float64)"
         else:
-            from ..gl.context import get_context, renderer_string
+            from ..gl.session import shared_session
 
-            self.renderer = renderer_string(get_context(opts.gl_backend, opts.device))
+            self.gl = shared_session(opts.gl_backend, opts.device)  # the worker's, for life
+            self.renderer = self.gl.renderer
         self._bake = None
         self._layouts: set[int] = set()
 
@@ -143,7 +145,7 @@ class LimitedBaker:
         if self._bake is None:
             from ..pipeline import make_baker
 
-            self._bake, _ = make_baker(scene, self.opts)
+            self._bake, _ = make_baker(scene, self.opts, self.gl)
         self._layouts.add(id(layout))
 
     def __call__(self, index, size, faces, first_face):
@@ -179,7 +181,7 @@ class _Progress:
 
 def run_job(cfg: ServiceConfig, store: JobStore, job: dict, parent_pid: int) -> str:
     """Bake one claimed job; returns its final state."""
-    from ..batch import run_bake
+    from ..pipeline import bake
 
     job_dir = cfg.job_dir(job["id"])
     job_dir.mkdir(parents=True, exist_ok=True)
@@ -191,8 +193,9 @@ def run_job(cfg: ServiceConfig, store: JobStore, job: dict, parent_pid: int) -> 
         progress.set("load", 0.0, force=True)
         opts = job_options(cfg, json.loads(job["options"]))
         scene = resolve_scene(cfg, job)
-        report = run_bake(scene, out, opts, page_baker=LimitedBaker(cfg, opts),
-                          progress=progress)
+        shutil.rmtree(out, ignore_errors=True)  # a killed attempt's output: this job's own
+        baker = LimitedBaker(cfg, opts)
+        report = bake(scene, out, opts, page_baker=baker, progress=progress, gl=baker.gl)
         progress.set("zip", 0.95, force=True)
         names = zip_output(out, job_dir / "result.zip")
         at = report.get("atlases", {})
@@ -242,12 +245,10 @@ def worker_main(cfg_dict: dict, slot: int, parent_pid: int) -> None:
     store = JobStore(cfg.db_path)
     pid = os.getpid()
     try:
-        from ..gl.context import get_context, renderer_string
+        from ..gl.session import shared_session
 
-        ctx = get_context(cfg.gl_backend, cfg.device)
-        if getattr(ctx, "gc_mode", "auto") is None:
-            ctx.gc_mode = "auto"  # each job's textures and framebuffers are released
-        store.worker_status(slot, pid, renderer=renderer_string(ctx))
+        gl = shared_session(cfg.gl_backend, cfg.device)  # this process's, for its life
+        store.worker_status(slot, pid, renderer=gl.renderer)
     except Exception as exc:  # noqa: BLE001 - shown by /health
         store.worker_status(slot, pid, error=f"{type(exc).__name__}: {exc}")
         log.error("no OpenGL context: %s", exc)

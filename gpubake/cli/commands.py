@@ -1,0 +1,236 @@
+"""The subcommands: ``bake``, ``demo``, ``info``, ``batch``, ``serve``.
+
+Each ``register_*`` adds one subparser; each ``cmd_*`` runs it and returns an exit code.
+Errors are raised as :class:`~gpubake.errors.GpubakeError` and reported by
+:func:`gpubake.cli.main.run`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from importlib import resources
+from pathlib import Path
+
+from ..errors import OptionError, SceneDataError, SceneReferenceError
+from .common import add_bake_options, add_output, bake_options, print_summary, print_warnings
+
+
+# ---------------------------------------------------------------- bake / demo
+def register_bake(sub) -> None:
+    p = sub.add_parser("bake", help="bake a glTF scene",
+                       description="Bake one .glb/.gltf scene into OUTDIR.")
+    p.add_argument("scene", help="input .glb or .gltf (glTF 2.0, docs/SCENE_FORMAT.md)")
+    add_output(p, required=True)
+    add_bake_options(p)
+    p.add_argument("--dask", metavar="ADDRESS", default=None,
+                   help="bake the pages on a Dask distributed cluster "
+                        "(e.g. tcp://scheduler:8786); output identical to a local bake")
+    p.set_defaults(func=cmd_bake)
+
+
+def register_demo(sub) -> None:
+    p = sub.add_parser("demo", help="bake the built-in room scene",
+                       description="Bake the built-in room scene (textured, two-sided, "
+                                   "self-luminous) into OUTDIR.")
+    add_output(p, required=True)
+    add_bake_options(p)
+    p.set_defaults(func=cmd_demo)
+
+
+def _bake(scene, a: argparse.Namespace) -> int:
+    from ..pipeline import bake
+
+    opts = bake_options(a)
+    if getattr(a, "dask", None):
+        from ..distributed import bake_distributed
+
+        report = bake_distributed(scene, a.output, opts, a.dask, overwrite=a.overwrite)
+    else:
+        report = bake(scene, a.output, opts, overwrite=a.overwrite)
+    print_warnings(report)
+    if not opts.quiet:
+        print_summary(report, Path(a.output))
+    return 0
+
+
+def cmd_bake(a: argparse.Namespace) -> int:
+    return _bake(a.scene, a)
+
+
+def cmd_demo(a: argparse.Namespace) -> int:
+    scene = resources.files("gpubake.data").joinpath("room.glb")
+    with resources.as_file(scene) as path:
+        return _bake(path, a)
+
+
+# ---------------------------------------------------------------- info
+def register_info(sub) -> None:
+    p = sub.add_parser("info", help="describe a scene (no GL needed)",
+                       description="Counts, features, degenerate triangles, illuminance "
+                                   "range; for a scene that cannot be baked, what is missing.")
+    p.add_argument("scene")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=cmd_info)
+
+
+def cmd_info(a: argparse.Namespace) -> int:
+    from ..exchange.gltf import load_gltf
+    from ..summary import scene_summary
+
+    try:
+        s = scene_summary(load_gltf(a.scene))
+    except (SceneDataError, SceneReferenceError) as exc:
+        return _info_unbakeable(a, exc)
+    if a.json:
+        print(json.dumps({**s, "bakeable": True}, indent=2))
+        return 0
+    print(f"{s['file']}: {s['triangles']:,} triangles in {s['meshes']} meshes, "
+          f"{s['materials']} materials, {s['textures']} textures")
+    print(f"  features: {', '.join(s['features']) or 'none'}")
+    print(f"  textured: {', '.join(s['textured_materials']) or '-'}")
+    print(f"  transmissive (ktd > 0): {', '.join(s['transmissive_materials']) or '-'}")
+    print(f"  self-luminous: {', '.join(s['self_luminous_materials']) or '-'}")
+    print(f"  TEXCOORD_1: {'yes' if s['has_texcoord1'] else 'no'}; "
+          f"_ILLUMINANCE_NEG: {'yes' if s['has_illuminance_neg'] else 'no'}")
+    print(f"  degenerate triangles: {s['degenerate_triangles_3d']} (3-D), "
+          f"{s['degenerate_triangles_uv0']} (TEXCOORD_0 of textured)")
+    lo, hi = s["illuminance_pos_lux"]
+    print(f"  illuminance E+: {lo:.4g} .. {hi:.4g} lux")
+    lo, hi = s["illuminance_neg_lux"]
+    print(f"  illuminance E-: {lo:.4g} .. {hi:.4g} lux")
+    for w in s["skipped_primitives"]:
+        print(f"  warning: {w}")
+    return 0
+
+
+def _info_unbakeable(a: argparse.Namespace, exc: Exception) -> int:
+    """A glTF the loader refuses: describe it and say what is missing (exit 0)."""
+    from ..exchange.preflight import inspect_gltf
+
+    d = inspect_gltf(a.scene)
+    reasons = list(d.get("missing") or []) + list(d.get("problems") or [])
+    if not reasons:
+        reasons = [str(exc)]
+    if a.json:
+        print(json.dumps({**d, "bakeable": False, "error": str(exc)}, indent=2))
+        return 0
+    print(f"{d['file']}: {d['triangles']:,} triangles in {d['meshes']} meshes, "
+          f"{d['materials']} materials, {d['textures']} textures")
+    print(f"  attributes: {', '.join(d.get('attributes') or []) or '-'}")
+    print("  cannot be baked as it is (docs/SCENE_FORMAT.md lists what a scene needs):")
+    for r in reasons:
+        print(f"    - {r}")
+    print("  `gpubake bake` refuses it (exit 5 for missing or invalid data).")
+    return 0
+
+
+# ---------------------------------------------------------------- batch
+def register_batch(sub) -> None:
+    p = sub.add_parser(
+        "batch", help="bake a folder of scenes or a JSON/CSV manifest",
+        description="Bake every scene of a folder (into OUTROOT/<stem>/) or of a JSON/CSV "
+                    "manifest (scene, output, options). Scenes whose inputs and options are "
+                    "unchanged since their last bake are skipped; --force rebakes. Writes "
+                    "batch.json (per-scene status, error, timings). Exit code 1 when any "
+                    "scene failed.")
+    p.add_argument("jobs", metavar="JOBS", help="folder of .glb/.gltf, or manifest .json/.csv")
+    add_output(p, required=False, metavar="OUTROOT",
+               help="output root: OUTROOT/<scene stem>/ for scenes without an output "
+                    "(required for a folder; default: the manifest's folder)")
+    add_bake_options(p)
+    p.add_argument("--force", action="store_true", help="rebake even unchanged scenes")
+    p.add_argument("--report", metavar="PATH", default=None,
+                   help="batch.json path (default: OUTROOT/batch.json or beside the manifest)")
+    p.add_argument("--dask", metavar="ADDRESS", default=None,
+                   help="bake on a Dask distributed cluster, e.g. tcp://scheduler:8786")
+    p.set_defaults(func=cmd_batch)
+
+
+def cmd_batch(a: argparse.Namespace) -> int:
+    from ..batch import LocalExecutor, load_jobs, run_batch, summary_table
+
+    base = bake_options(a)
+    entries = load_jobs(a.jobs, a.output)
+    jobs = Path(a.jobs)
+    if a.report:
+        report = Path(a.report)
+    elif a.output:
+        report = Path(a.output) / "batch.json"
+    else:
+        report = jobs.parent / "batch.json"
+    if a.dask:
+        from ..distributed import DaskSceneExecutor
+
+        executor = DaskSceneExecutor(a.dask)
+    else:
+        executor = LocalExecutor()
+    try:
+        doc = run_batch(entries, base, force=a.force, report_path=report, executor=executor,
+                        quiet=base.quiet, overwrite=a.overwrite)
+    finally:
+        executor.close()
+    if not base.quiet:
+        print(summary_table(doc["scenes"]))
+        print(f"batch report: {report}")
+    return 1 if doc["counts"].get("failed") else 0
+
+
+# ---------------------------------------------------------------- serve
+def register_serve(sub) -> None:
+    p = sub.add_parser(
+        "serve", help="run the HTTP bake service",
+        description="HTTP API (OpenAPI docs at /docs) with jobs persisted in SQLite: submit a "
+                    "scene (upload or name under --input-root), poll, download a zip, list, "
+                    "cancel. Needs a bearer token (GPUBAKE_TOKEN or --token-file) unless "
+                    "--insecure-local.")
+    p.add_argument("--host", default=os.environ.get("GPUBAKE_HOST", "127.0.0.1"),
+                   help="bind address (default 127.0.0.1, or $GPUBAKE_HOST)")
+    p.add_argument("--port", type=int, default=int(os.environ.get("GPUBAKE_PORT", "8000")),
+                   help="port (default 8000, or $GPUBAKE_PORT)")
+    p.add_argument("--data-dir", default=os.environ.get("GPUBAKE_DATA_DIR", "gpubake-data"),
+                   help="jobs database, uploads and results (default ./gpubake-data or "
+                        "$GPUBAKE_DATA_DIR)")
+    p.add_argument("--input-root", default=os.environ.get("GPUBAKE_INPUT_ROOT"),
+                   help="folder whose scenes jobs may name instead of uploading")
+    p.add_argument("--workers", type=int, default=1,
+                   help="bake worker processes, each with its own GL context (default 1)")
+    p.add_argument("--token-file", default=None,
+                   help="file holding the bearer token (else $GPUBAKE_TOKEN)")
+    p.add_argument("--insecure-local", action="store_true",
+                   help="allow running without a token (only when bound to loopback)")
+    p.add_argument("--max-upload-mb", type=float, default=256.0,
+                   help="largest request body (default 256 MB)")
+    p.add_argument("--max-triangles", type=int, default=5_000_000,
+                   help="largest scene in triangles (default 5,000,000)")
+    p.add_argument("--max-pages", type=int, default=64,
+                   help="most atlas pages a job may produce (default 64)")
+    p.add_argument("--max-atlas-size", type=int, default=8192,
+                   help="largest atlas_size a job may ask for (default 8192)")
+    p.add_argument("--max-texture-mpix", type=float, default=67.2,
+                   help="largest texture in megapixels, from its header (default 67.2: 8192^2)")
+    p.add_argument("--job-timeout", type=float, default=3600.0,
+                   help="seconds a job may run before it is killed (default 3600)")
+    p.add_argument("--gl", dest="gl_backend", choices=["auto", "egl", "osmesa"],
+                   default="auto", help="workers' OpenGL context (default auto)")
+    p.add_argument("--device", type=int, default=None, help="EGL device index for workers")
+    p.add_argument("--log-level", default="info",
+                   choices=["critical", "error", "warning", "info", "debug"])
+    p.set_defaults(func=cmd_serve)
+
+
+def cmd_serve(a: argparse.Namespace) -> int:
+    from ..service.config import ServiceConfig
+
+    cfg = ServiceConfig.from_args(a)  # refuses to start without a token first
+    try:
+        from ..service.app import serve
+    except ImportError as exc:
+        raise OptionError(f"gpubake serve needs FastAPI, uvicorn and python-multipart "
+                          f"({exc.name} is missing): pip install 'gpubake[service]'") from None
+    try:
+        serve(cfg, host=a.host, port=a.port, log_level=a.log_level)
+    except KeyboardInterrupt:
+        pass
+    return 0

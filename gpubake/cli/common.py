@@ -1,0 +1,79 @@
+"""What the subcommands share: the bake options (from :data:`gpubake.options.SPECS`),
+reading them back into :class:`~gpubake.options.BakeOptions`, the summary line and the
+warnings on stderr."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from ..options import SPECS, BakeOptions, build_options
+
+_GROUPS = {"tonemap": "tone mapping (the operator and its parameters)",
+           "false": "false colour (instead of tone mapping)"}
+
+
+def add_output(p: argparse.ArgumentParser, *, required: bool, metavar: str = "OUTDIR",
+               help: str | None = None) -> None:
+    p.add_argument("-o", "--output", required=required, metavar=metavar, default=None,
+                   help=help or "output folder: a new or empty folder, or a previous gpubake "
+                                "output (replaced as a whole when the bake is complete)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the output folder even when it holds files gpubake did not "
+                        "write (never a folder holding an input)")
+
+
+def add_bake_options(p: argparse.ArgumentParser) -> None:
+    """One flag per option of :data:`~gpubake.options.SPECS`; values are converted and
+    checked by :func:`~gpubake.options.build_options` (one set of rules for every front
+    end), so argparse keeps them as text and records only what was given."""
+    groups = {k: p.add_argument_group(v) for k, v in _GROUPS.items()}
+    for s in SPECS:
+        target = groups.get(s.group, p)
+        flags = [s.flag] if s.cli != "-q" else ["-q", "--quiet"]
+        if s.kind == "bool":
+            target.add_argument(*flags, dest=s.name, action="store_const",
+                                const=not s.negate, default=argparse.SUPPRESS, help=s.help)
+        else:
+            default = s.default if not isinstance(s.default, tuple) else ",".join(s.default)
+            help_ = s.help if "default" in s.help or default is None else (
+                f"{s.help} (default {default})")
+            target.add_argument(*flags, dest=s.name, default=argparse.SUPPRESS,
+                                metavar=s.metavar or s.name.upper(),
+                                choices=None, help=help_.replace("%", "%%").replace(
+                                    "%%%%", "%%"))
+
+
+def given_options(a: argparse.Namespace) -> dict:
+    """The bake options given on the command line (flat names; only those given)."""
+    return {s.name: getattr(a, s.name) for s in SPECS if hasattr(a, s.name)}
+
+
+def bake_options(a: argparse.Namespace) -> BakeOptions:
+    return build_options(given_options(a), style="cli")
+
+
+def print_summary(report: dict, out: Path) -> None:
+    at = report["atlases"]
+    t = report["timings_s"]
+    print(f"{out}: {at['count']} atlas page(s), utilisation {at['utilisation_overall']:.1%}, "
+          f"{', '.join(report['outputs'])}; {t['total']:.2f} s "
+          f"(load {t['load']:.2f}, layout {t['layout']:.2f}, bake {t['bake']:.2f}, "
+          f"color {t['color']:.2f}, pack {t['pack']:.2f}, export {t['export']:.2f}) "
+          f"on {report['renderer']}")
+    if "check" in report:
+        c = report["check"]
+        print(f"check: coverage mismatch {c['coverage_mismatch']}, rel error max "
+              f"{c['rel_error_max']:.2e}, p99.9 {c['rel_error_p999']:.2e}")
+
+
+def print_warnings(report: dict, stream=None) -> None:
+    """report.json's warnings, one line per kind with a count, on stderr."""
+    from ..pipeline import warning_lines
+
+    stream = stream or sys.stderr
+    warnings = [*((report.get("layout") or {}).get("warnings") or []),
+                *((report.get("input") or {}).get("skipped_primitives") or [])]
+    for line in warning_lines(warnings):
+        stream.write(f"gpubake: warning: {line} (all in report.json)\n")

@@ -1,0 +1,563 @@
+"""One options layer under every front end: :class:`BakeOptions`, validated when built.
+
+Every front end (the command line, ``batch`` manifests, the HTTP service, Dask, the
+Python API) names options the same way, by the flat names of :data:`SPECS`
+(``atlas_size``, ``tonemap``, ``fc_steps``...), and builds them with one function,
+:func:`build_options`. Values may be typed (JSON, Python) or text (CSV cells,
+command-line words); each is converted and range-checked, and the combination
+rules reject what would otherwise be silently ignored (an operator parameter of
+another operator, ``fc_steps`` without a generated scale, ``fc_max`` with a table,
+``gzip`` without VRML...).
+
+The operator names come from :mod:`gpubake.colour`, the formats from
+:mod:`gpubake.exchange.export`, the palettes from :mod:`gpubake.falsecolor`:
+one list each, shared by every front end.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any
+
+from .colour import DEFAULT_OPERATOR, OPERATORS, Y_WEIGHTS, default_params
+from .errors import OptionError
+from .exchange.export import FORMATS
+from .exchange.images import PNG_COMPRESSION
+from .falsecolor import PALETTES
+from .layout import LayoutOptions
+from .minimise import MinimiseOptions
+
+BACKENDS = ("gl", "reference")
+GL_BACKENDS = ("auto", "egl", "osmesa")
+GENERATED = "generated"  # false_color value of a scale made from fc_max, fc_steps...
+
+
+@dataclass(frozen=True)
+class Spec:
+    """One option as every front end names it.
+
+    name: flat name (manifests, HTTP JSON, Python keywords); kind: "int", "float",
+    "bool", "str" or "formats"; lo/hi: inclusive bounds (lo_open: lo itself is not
+    allowed); choices: allowed strings; runtime: does not change the output (not part
+    of a batch's input hash, not settable per job); cli: the command-line flag
+    (None: derived from the name; "" : not on the command line); negate: the flag
+    sets the option to False (``--no-collision``); group: the --help section.
+    """
+
+    name: str
+    kind: str
+    default: Any
+    help: str
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    choices: tuple[str, ...] | None = None
+    optional: bool = False
+    runtime: bool = False
+    cli: str | None = None
+    negate: bool = False
+    metavar: str | None = None
+    group: str = "bake"
+
+    @property
+    def flag(self) -> str:
+        if self.cli:
+            return self.cli
+        return "--" + self.name.replace("_", "-")
+
+
+# tone-mapping operator parameters (fields of the operators' dataclasses in colour.py)
+TONEMAP_PARAMS = ("key", "white", "bias", "ldmax", "lddyn", "human_contrast")
+# options of a generated false-colour scale (meaningless without fc_max)
+GENERATED_SCALE = ("fc_steps", "fc_log", "fc_palette", "fc_smooth")
+
+SPECS: tuple[Spec, ...] = (
+    Spec("format", "formats", ("vrml",), f"comma-separated outputs: {', '.join(FORMATS)} "
+         "(default vrml; x3d writes .x3dv and .x3d)", metavar="LIST"),
+    Spec("atlas_size", "int", 2048, "page size in texels (default 2048)", lo=16, hi=16384,
+         metavar="N"),
+    Spec("texel_size", "float", 0.02, "metres per texel for untextured surfaces "
+         "(default 0.02)", lo=1e-6, hi=1e6, metavar="M"),
+    Spec("padding", "int", 4, "gutter texels between charts and at page borders "
+         "(default 4)", lo=0, hi=256, metavar="N"),
+    Spec("align", "int", 8, "chart origins on multiples of N texels (default 8)", lo=1,
+         hi=256, metavar="N"),
+    Spec("texture_density", "bool", True, "do not raise textured charts to their "
+         "texture's density", cli="--no-texture-density", negate=True),
+    Spec("max_error", "float", 0.5, "minimisation: largest error a chart may get from a "
+         "lower density, in 8-bit steps of the output (default 0.5); 0 disables "
+         "minimisation", lo=0, hi=255, metavar="LSB"),
+    Spec("tonemap", "str", DEFAULT_OPERATOR, f"tone-mapping operator: {', '.join(OPERATORS)} "
+         f"(default {DEFAULT_OPERATOR})", choices=OPERATORS, group="tonemap"),
+    Spec("exposure", "float", None, "exposure: manual scale, 1/(cd/m2) (default: Ward 1994 "
+         "automatic)", lo=0, lo_open=True, hi=1e12, optional=True, group="tonemap"),
+    Spec("key", "float", None, "reinhard: key value a (default 0.18)", lo=0, lo_open=True,
+         hi=10, optional=True, group="tonemap"),
+    Spec("white", "float", None, "reinhard: world luminance mapped to white, cd/m2 "
+         "(default: the scene maximum)", lo=0, lo_open=True, hi=1e15, optional=True,
+         group="tonemap"),
+    Spec("bias", "float", None, "drago: bias (default 0.85)", lo=0, lo_open=True, hi=1,
+         optional=True, group="tonemap"),
+    Spec("ldmax", "float", None, "exposure (automatic), drago, ward-histogram: display "
+         "maximum luminance, cd/m2 (default 100)", lo=0, lo_open=True, hi=1e6,
+         optional=True, group="tonemap"),
+    Spec("lddyn", "float", None, "ward-histogram: display dynamic range (default 100)",
+         lo=1, lo_open=True, hi=1e6, optional=True, group="tonemap"),
+    Spec("human_contrast", "bool", False, "ward-histogram: human contrast sensitivity "
+         "ceiling (pcond -s)", group="tonemap"),
+    Spec("primaries", "str", "rec709", "CIE Y weights of the RGB primaries for luminance "
+         "statistics and false colours (default rec709: 0.2126 0.7152 0.0722)",
+         choices=tuple(sorted(Y_WEIGHTS))),
+    Spec("false_color", "str", None, "false colours of the luminance from a band table "
+         "(.json or .csv, see README)", optional=True, metavar="TABLE", group="false"),
+    Spec("fc_max", "float", None, "generated scale: top of the scale in cd/m2 (like "
+         "Radiance falsecolor)", lo=0, lo_open=True, hi=1e15, optional=True, group="false"),
+    Spec("fc_steps", "int", 8, "generated scale: bands (default 8)", lo=1, hi=256,
+         group="false"),
+    Spec("fc_log", "float", None, "generated scale: logarithmic over DECADES decades below "
+         "--fc-max", lo=0, lo_open=True, hi=30, optional=True, metavar="DECADES",
+         group="false"),
+    Spec("fc_palette", "str", "def", f"generated scale: {' or '.join(PALETTES)} "
+         "(falsecolor's default palette, or viridis)", choices=PALETTES, group="false"),
+    Spec("fc_smooth", "bool", False, "generated scale: continuous colours instead of steps",
+         group="false"),
+    Spec("fc_contours", "bool", False, "draw band-edge contour lines (black, one texel wide "
+         "per side)", group="false"),
+    Spec("hdr", "bool", False, "also write atlas_NNN.exr (linear L, float32 RGB + coverage "
+         "alpha)"),
+    Spec("png", "str", "fast", "atlas PNG encoding: fast (zlib 1, up filter; default) or "
+         "small (zlib 6, adaptive filters: ~17 %% smaller, ~7x slower to write)",
+         choices=tuple(PNG_COMPRESSION)),
+    Spec("gzip", "bool", False, "write .wrz (gzipped VRML) instead of .wrl"),
+    Spec("collision", "bool", True, "wrap VRML shapes in Collision { collide FALSE } "
+         "(faster loading)", cli="--no-collision", negate=True),
+    Spec("backend", "str", "gl", "gl: OpenGL bake (default); reference: float64 NumPy "
+         "(slow, exact)", choices=BACKENDS),
+    Spec("check", "bool", False, "also bake with the reference and add a 'check' block to "
+         "report.json"),
+    Spec("page_memory", "int", 2048, "float pages kept in memory between the passes "
+         "(default 2048 MB: a 2048^2 page is 64 MB); the rest wait on disk; 0: all on disk",
+         lo=0, hi=1 << 24, runtime=True, metavar="MB"),
+    Spec("gl", "str", "auto", "OpenGL context: auto (EGL, then OSMesa; $GPUBAKE_GL_BACKEND "
+         "overrides), egl or osmesa", choices=GL_BACKENDS, runtime=True),
+    Spec("device", "int", None, "EGL device index", lo=0, hi=1024, optional=True,
+         runtime=True),
+    Spec("quiet", "bool", False, "no progress output", cli="-q", runtime=True),
+)
+SPEC = {s.name: s for s in SPECS}
+ALIASES = {"formats": "format", "page_memory_mb": "page_memory", "gl_backend": "gl",
+           "no_texture_density": "texture_density", "no_collision": "collision"}
+RUNTIME = tuple(s.name for s in SPECS if s.runtime)
+
+
+@dataclass(frozen=True)
+class BakeOptions:
+    """Everything a bake needs to know, validated when constructed
+    (:class:`~gpubake.errors.OptionError` names the first bad value or combination).
+
+    Build it from flat names with :func:`build_options` (every front end does); the
+    fields are grouped the way the stages read them.
+    """
+
+    layout: LayoutOptions = field(default_factory=LayoutOptions)
+    backend: str = "gl"  # "gl" or "reference"
+    gl_backend: str = "auto"  # "auto", "egl", "osmesa"
+    device: int | None = None
+    formats: tuple[str, ...] = ("vrml",)
+    tonemap: str = DEFAULT_OPERATOR
+    exposure: float | None = None
+    tonemap_params: dict = field(default_factory=dict)  # operator parameters by name
+    primaries: str = "rec709"  # CIE Y weights: "rec709" or "radiance"
+    false_color: str | None = None  # table file (JSON/CSV), or "generated" for fc_*
+    fc_max: float | None = None
+    fc_steps: int = 8
+    fc_log: float | None = None
+    fc_palette: str = "def"
+    fc_smooth: bool = False
+    fc_contours: bool = False
+    hdr: bool = False
+    png: str = "fast"  # atlas PNG encoding: "fast" or "small" (images.PNG_COMPRESSION)
+    page_memory_mb: int = 2048  # float pages kept in memory between passes; beyond: disk
+    check: bool = False
+    gzip: bool = False
+    collision: bool = True
+    quiet: bool = False
+    minimise: MinimiseOptions = field(default_factory=MinimiseOptions)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "formats", tuple(self.formats))
+        object.__setattr__(self, "tonemap_params", dict(self.tonemap_params))
+        lay = self.layout
+        for name, value in (("atlas_size", lay.atlas_size), ("texel_size", lay.texel_size),
+                            ("padding", lay.padding), ("align", lay.align),
+                            ("max_error", self.minimise.max_error),
+                            ("page_memory", self.page_memory_mb), ("device", self.device),
+                            ("exposure", self.exposure), ("fc_max", self.fc_max),
+                            ("fc_steps", self.fc_steps), ("fc_log", self.fc_log)):
+            _check_value(SPEC[name], value, SPEC[name].name)
+        for name, value in (("backend", self.backend), ("gl", self.gl_backend),
+                            ("tonemap", self.tonemap), ("primaries", self.primaries),
+                            ("fc_palette", self.fc_palette), ("png", self.png)):
+            _check_value(SPEC[name], value, SPEC[name].name)
+        for f in self.formats:
+            if f not in FORMATS:
+                raise OptionError(f"unknown format {f!r}; choose from {', '.join(FORMATS)}")
+        if not self.formats:
+            raise OptionError(f"no output format; choose from {', '.join(FORMATS)}")
+        if 2 * lay.padding + 1 > lay.atlas_size:
+            raise OptionError(f"padding {lay.padding} leaves no room for a chart on a "
+                              f"{lay.atlas_size}-texel page")
+        _check_rules(self, set())
+
+    # ------------------------------------------------------------ views
+    @property
+    def uses_false_color(self) -> bool:
+        return self.false_color is not None
+
+    def to_dict(self) -> dict:
+        """Every field (nested groups as objects), JSON-able: report.json's "options"."""
+        d = asdict(self)
+        d["formats"] = list(self.formats)
+        return d
+
+    def output_dict(self) -> dict:
+        """The options that change the output (what a batch's input hash covers)."""
+        d = self.to_dict()
+        for k in ("quiet", "gl_backend", "device", "page_memory_mb"):
+            d.pop(k, None)
+        for k in ("workers", "xatlas_timeout_s"):
+            d["layout"].pop(k, None)
+        return d
+
+    def flat(self) -> dict[str, Any]:
+        """The options as flat names (the inverse of :func:`build_options`)."""
+        out: dict[str, Any] = {}
+        for s in SPECS:
+            out[s.name] = _get(self, s.name)
+        return out
+
+    def replace(self, **values: Any) -> BakeOptions:
+        """A copy with flat-named values changed (validated as :func:`build_options`)."""
+        return build_options(values, base=self)
+
+
+def _get(opts: BakeOptions, name: str) -> Any:
+    if name in ("atlas_size", "texel_size", "padding", "align", "texture_density"):
+        return getattr(opts.layout, name)
+    if name == "max_error":
+        return opts.minimise.max_error
+    if name in TONEMAP_PARAMS:
+        return opts.tonemap_params.get(name, SPEC[name].default)
+    return getattr(opts, {"format": "formats", "page_memory": "page_memory_mb",
+                          "gl": "gl_backend"}.get(name, name))
+
+
+# ---------------------------------------------------------------- values
+def _label(spec: Spec, style: str) -> str:
+    if style == "cli":
+        return spec.flag if spec.cli != "-q" else "-q/--quiet"
+    return spec.name
+
+
+_TRUE = {"1", "true", "yes", "on"}
+_FALSE = {"0", "false", "no", "off"}
+
+
+def _plain(value: Any) -> str:
+    """A value as a user wrote it (no NumPy or Python reprs of numbers)."""
+    if isinstance(value, str):
+        return repr(value) if len(value) <= 60 else repr(value[:57] + "...")
+    if isinstance(value, bool) or value is None:
+        return str(value).lower() if value is not None else "null"
+    if isinstance(value, int):
+        text = str(value)
+        return text if len(text) <= 30 else f"an integer of {len(text)} digits"
+    if isinstance(value, float):
+        return repr(float(value)) if math.isfinite(value) else str(float(value))
+    try:
+        f = float(value)
+        return _plain(int(f)) if f.is_integer() and abs(f) < 1e15 else _plain(f)
+    except (TypeError, ValueError, OverflowError):
+        text = str(value)
+        return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _number(spec: Spec, value: Any, label: str) -> float:
+    if isinstance(value, bool):
+        raise OptionError(f"{label}: expected a number, got {_plain(value)}")
+    if isinstance(value, str):
+        text = value.strip()
+        if len(text) > 64:
+            raise OptionError(f"{label}: expected a number, got {_plain(value)}")
+        try:
+            v = float(text)
+        except ValueError:
+            raise OptionError(f"{label}: expected a number, got {_plain(value)}") from None
+    elif isinstance(value, int):
+        if abs(value) > 10**30:
+            raise OptionError(f"{label}: {_plain(value)} is out of range")
+        v = float(value)
+    else:
+        try:
+            v = float(value)
+        except (TypeError, ValueError, OverflowError):
+            raise OptionError(f"{label}: expected a number, got {_plain(value)}") from None
+    if not math.isfinite(v):
+        raise OptionError(f"{label}: expected a finite number, got {_plain(v)}")
+    return v
+
+
+def _in_range(spec: Spec, v: float, label: str) -> None:
+    lo, hi = spec.lo, spec.hi
+    bad_lo = lo is not None and (v <= lo if spec.lo_open else v < lo)
+    bad_hi = hi is not None and v > hi
+    if bad_lo or bad_hi:
+        if lo is not None and hi is not None:
+            want = f"{'>' if spec.lo_open else '>='} {_plain(lo)} and <= {_plain(hi)}"
+        elif lo is not None:
+            want = f"{'>' if spec.lo_open else '>='} {_plain(lo)}"
+        else:
+            want = f"<= {_plain(hi)}"
+        raise OptionError(f"{label} must be {want}, got {_plain(v)}")
+
+
+def convert(spec: Spec, value: Any, label: str) -> Any:
+    """``value`` (typed, or text from a CSV cell / command line) as the option's kind."""
+    if spec.optional and (value is None or (isinstance(value, str) and value.strip().lower()
+                                            in ("", "none", "null"))):
+        return None
+    kind = spec.kind
+    if kind == "bool":
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.strip().lower() in _TRUE | _FALSE:
+            return value.strip().lower() in _TRUE
+        if isinstance(value, int) and value in (0, 1):
+            return bool(value)
+        raise OptionError(f"{label}: expected true or false, got {_plain(value)}")
+    if kind in ("int", "float"):
+        v = _number(spec, value, label)
+        if kind == "int":
+            if not v.is_integer():
+                raise OptionError(f"{label}: expected an integer, got {_plain(value)}")
+            _in_range(spec, v, label)
+            return int(v)
+        _in_range(spec, v, label)
+        return v
+    if kind == "formats":
+        if isinstance(value, str):
+            items = [f.strip().lower() for f in value.split(",") if f.strip()]
+        elif isinstance(value, (list, tuple)) and all(isinstance(v, str) for v in value):
+            items = [v.strip().lower() for v in value]
+        else:
+            raise OptionError(f"{label}: expected a comma-separated string or a list of "
+                              f"strings, got {_plain(value)}")
+        bad = [f for f in items if f not in FORMATS]
+        if bad or not items:
+            shown = ", ".join(map(repr, bad)) or _plain(value)
+            raise OptionError(f"{label}: unknown format {shown}; choose from "
+                              f"{', '.join(FORMATS)}")
+        return tuple(dict.fromkeys(items))
+    if not isinstance(value, str):
+        raise OptionError(f"{label}: expected a string, got {_plain(value)}")
+    if spec.choices is not None:
+        v = value.strip().lower()
+        if v not in spec.choices:
+            raise OptionError(f"{label}: unknown value {_plain(value)}; choose from "
+                              f"{', '.join(spec.choices)}")
+        return v
+    if len(value) > 4096 or "\0" in value:
+        raise OptionError(f"{label}: not a usable value")
+    return value
+
+
+def _check_value(spec: Spec, value: Any, label: str) -> None:
+    """Range / choice check of an already typed field value (BakeOptions(...) directly)."""
+    if value is None:
+        if not spec.optional:
+            raise OptionError(f"{label} must be set")
+        return
+    if spec.kind in ("int", "float"):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            try:
+                value = float(value)
+            except (TypeError, ValueError):
+                raise OptionError(f"{label}: expected a number, got {_plain(value)}") from None
+        if not math.isfinite(float(value)):
+            raise OptionError(f"{label}: expected a finite number, got {_plain(value)}")
+        if spec.kind == "int" and not float(value).is_integer():
+            raise OptionError(f"{label}: expected an integer, got {_plain(value)}")
+        _in_range(spec, float(value), label)
+    elif spec.choices is not None and value not in spec.choices:
+        raise OptionError(f"{label}: unknown value {_plain(value)}; choose from "
+                          f"{', '.join(spec.choices)}")
+
+
+# ---------------------------------------------------------------- combination rules
+def _check_rules(o: BakeOptions, given: set[str], style: str = "name") -> None:
+    """What would be silently ignored is an error. ``given``: flat names the user set
+    (the builder knows; a BakeOptions built directly is checked by its values)."""
+
+    def lab(name: str) -> str:
+        return _label(SPEC[name], style)
+
+    def set_(name: str) -> bool:
+        return name in given or _get(o, name) != SPEC[name].default
+
+    fc = o.false_color is not None
+    generated = o.false_color == GENERATED
+    if generated and o.fc_max is None:
+        raise OptionError(f"a generated false-colour scale needs {lab('fc_max')} (the top of "
+                          "the scale, cd/m2)")
+    if o.fc_max is not None and fc and not generated:
+        raise OptionError(f"{lab('fc_max')} makes a generated scale; it cannot be combined "
+                          f"with the band table {lab('false_color')} {o.false_color}")
+    for name in GENERATED_SCALE:
+        if set_(name) and not generated:
+            why = "a band table" if fc else "no false colours"
+            raise OptionError(f"{lab(name)} applies to a generated false-colour scale "
+                              f"({lab('fc_max')}), not to {why}")
+    if set_("fc_contours") and not fc:
+        raise OptionError(f"{lab('fc_contours')} needs false colours ({lab('false_color')} "
+                          f"or {lab('fc_max')})")
+    params = set(o.tonemap_params)
+    unknown = sorted(params - set(TONEMAP_PARAMS))
+    if unknown:
+        raise OptionError(f"unknown tone-mapping parameter {unknown[0]!r}; known: "
+                          f"{', '.join(TONEMAP_PARAMS)}")
+    if fc:
+        tm = sorted(n for n in ("tonemap", "exposure", *TONEMAP_PARAMS) if set_(n))
+        if tm:
+            raise OptionError(f"{', '.join(lab(n) for n in tm)}: tone mapping does not apply "
+                              "with false colours (the bands map luminance directly)")
+    else:
+        allowed = {f.name for f in fields(default_params(o.tonemap))}
+        wrong = sorted(n for n in TONEMAP_PARAMS if set_(n) and n not in allowed)
+        if wrong:
+            raise OptionError(f"{', '.join(lab(n) for n in wrong)}: not a parameter of "
+                              f"{lab('tonemap')} {o.tonemap} (its parameters: "
+                              f"{', '.join(_params_of(o.tonemap, style)) or 'none'})")
+        if o.exposure is not None and o.tonemap != "exposure":
+            raise OptionError(f"{lab('exposure')} applies to {lab('tonemap')} exposure, not "
+                              f"{o.tonemap}")
+    for name, v in o.tonemap_params.items():
+        _check_value(SPEC[name], v, lab(name))
+    if set_("gzip") and "vrml" not in o.formats:
+        raise OptionError(f"{lab('gzip')} applies to VRML output; add vrml to "
+                          f"{lab('format')}")
+    if set_("collision") and "vrml" not in o.formats:
+        raise OptionError(f"{lab('collision')} applies to VRML output; add vrml to "
+                          f"{lab('format')}")
+    if o.backend == "reference":
+        for name in ("gl", "device", "check"):
+            if set_(name):
+                what = ("compares the OpenGL bake with the reference"
+                        if name == "check" else "chooses the OpenGL context")
+                raise OptionError(f"{lab(name)} {what}; it does not apply to "
+                                  f"{lab('backend')} reference")
+    if o.device is not None and o.gl_backend == "osmesa":
+        raise OptionError(f"{lab('device')} picks an EGL device; it does not apply to "
+                          f"{lab('gl')} osmesa")
+
+
+def _params_of(op: str, style: str) -> list[str]:
+    names = [f.name for f in fields(default_params(op)) if f.name in TONEMAP_PARAMS]
+    if op == "exposure":
+        names = ["exposure", *names]
+    return [_label(SPEC[n], style) for n in names]
+
+
+# ---------------------------------------------------------------- the builder
+def normalise_name(raw: Any) -> str:
+    name = str(raw).strip().replace("-", "_").lstrip("_")
+    if "." in name:  # "layout.atlas_size": the group prefix of the nested fields
+        name = name.rpartition(".")[2]
+    return ALIASES.get(name, name)
+
+
+def build_options(values: Mapping[str, Any] | None = None, *, base: BakeOptions | None = None,
+                  style: str = "name", allow: Iterable[str] | None = None) -> BakeOptions:
+    """BakeOptions from flat option names (see :data:`SPECS`), on top of ``base``.
+
+    values: name -> value, typed or text; ``no_collision``/``no_texture_density``
+    take the negated flag. style: "cli" names options by their flags in messages
+    (``--fc-steps``), "name" by their names (``fc_steps``). allow: the names this
+    front end accepts (e.g. the service refuses runtime options per job); others are
+    an error. Raises :class:`OptionError` for an unknown name, a bad value or a
+    combination that would be ignored.
+    """
+    base = base or BakeOptions()
+    if values is None:
+        values = {}
+    if not isinstance(values, Mapping):
+        raise OptionError(f"options must be an object of name: value, got {_plain(values)}")
+    allowed = set(SPEC) if allow is None else set(allow)
+    flat = base.flat()
+    given: set[str] = set()
+    for raw, value in values.items():
+        key = str(raw).strip().replace("-", "_").lstrip("_")
+        name = normalise_name(raw)
+        spec = SPEC.get(name)
+        if spec is None or name not in allowed:
+            known = ", ".join(sorted(allowed))
+            raise OptionError(f"unknown option {_plain(str(raw))}; known: {known}")
+        label = _label(spec, style)
+        v = convert(spec, value, label)
+        if key in ("no_collision", "no_texture_density"):
+            if not isinstance(v, bool):
+                raise OptionError(f"{label}: expected true or false")
+            v = not v
+        flat[name] = v
+        given.add(name)
+    # a scale from fc_max: false_color says "generated" unless a table is named
+    if "fc_max" in given and flat["fc_max"] is not None and flat["false_color"] is None:
+        flat["false_color"] = GENERATED
+    if "false_color" in given and flat["false_color"] is None and base.false_color == GENERATED:
+        flat["fc_max"] = None
+    opts = _assemble(base, flat, style)
+    _check_rules(opts, given, style)
+    return opts
+
+
+def _assemble(base: BakeOptions, flat: dict[str, Any], style: str) -> BakeOptions:
+    layout = replace(base.layout, atlas_size=flat["atlas_size"], texel_size=flat["texel_size"],
+                     padding=flat["padding"], align=flat["align"],
+                     texture_density=flat["texture_density"])
+    minimise = replace(base.minimise, max_error=flat["max_error"])
+    params = {n: flat[n] for n in TONEMAP_PARAMS if flat[n] != SPEC[n].default}
+    try:
+        return BakeOptions(
+            layout=layout, minimise=minimise, backend=flat["backend"], gl_backend=flat["gl"],
+            device=flat["device"], formats=flat["format"], tonemap=flat["tonemap"],
+            exposure=flat["exposure"], tonemap_params=params, primaries=flat["primaries"],
+            false_color=flat["false_color"], fc_max=flat["fc_max"], fc_steps=flat["fc_steps"],
+            fc_log=flat["fc_log"], fc_palette=flat["fc_palette"], fc_smooth=flat["fc_smooth"],
+            fc_contours=flat["fc_contours"], hdr=flat["hdr"], png=flat["png"],
+            page_memory_mb=flat["page_memory"], check=flat["check"], gzip=flat["gzip"],
+            collision=flat["collision"], quiet=flat["quiet"])
+    except OptionError as exc:
+        if style != "cli":
+            raise
+        msg = str(exc)
+        for s in SPECS:  # field names in messages -> flags
+            msg = msg.replace(f"{s.name} ", f"{s.flag} ", 1) if msg.startswith(s.name + " ") \
+                else msg
+        raise OptionError(msg) from None
+
+
+def false_color_table(opts: BakeOptions):
+    """The false-colour table of the options (loaded or generated), or None."""
+    from . import falsecolor
+
+    if opts.false_color is None:
+        return None
+    if opts.false_color != GENERATED:
+        return falsecolor.load_table(opts.false_color)
+    return falsecolor.generated_table(opts.fc_max, opts.fc_steps, opts.fc_log, opts.fc_palette,
+                                      opts.fc_smooth)
+
+
+__all__ = ["BakeOptions", "GENERATED", "RUNTIME", "SPECS", "Spec", "build_options",
+           "false_color_table"]

@@ -1,0 +1,326 @@
+"""Output folders and files: the one place gpubake writes where a user looks.
+
+Rules (README, "Output folder"):
+
+* ``-o DIR`` may replace a folder only when it is empty or holds a previous gpubake
+  output (its ``report.json`` lists every file in it); anything else is refused
+  naming the first foreign entry, unless ``overwrite`` is given.
+* Never, even with ``overwrite``: a folder that contains the input scene or a file
+  it references (or another protected path), the current folder or one above it, a
+  mount point, or a path that is a file.
+* A bake writes into ``.NAME.partial-PID`` beside the output and swaps it into place
+  when complete (one atomic step where the kernel can exchange two folders); a
+  failure or Ctrl-C removes it and leaves the previous output as it was.
+  Leftovers of dead processes are swept whenever an output is checked.
+* Single files (``batch.json``, a service's zip, exporters' files) are written under
+  a temporary name in the same folder and renamed: :func:`atomic_file`.
+* An OS error while writing (no space left, permission denied, read-only file
+  system) becomes :class:`~gpubake.errors.OutputWriteError` naming the path.
+
+This module depends on nothing else in gpubake but :mod:`gpubake.errors`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import errno
+import gzip as _gzip
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+from typing import IO, Any
+
+from .errors import OptionError, OutputWriteError
+
+REPORT = "report.json"
+# files a gpubake output may hold besides those its report lists
+_OWN_EXTRA = ("report.json", "legend.png", "index.html")
+
+
+# ---------------------------------------------------------------- errors
+def write_error(exc: OSError, path: str | os.PathLike | None = None) -> OutputWriteError:
+    """The user-facing error of an OS error while writing ``path``."""
+    where = exc.filename if exc.filename else path
+    where = f" writing {where}" if where else ""
+    if exc.errno == errno.ENOSPC or exc.errno == errno.EDQUOT:
+        what = "no space left on the device"
+    elif exc.errno in (errno.EACCES, errno.EPERM):
+        what = "permission denied"
+    elif exc.errno == errno.EROFS:
+        what = "read-only file system"
+    else:
+        what = exc.strerror or str(exc)
+    return OutputWriteError(f"{what}{where}")
+
+
+@contextlib.contextmanager
+def writing(path: str | os.PathLike | None = None) -> Iterator[None]:
+    """Turn OS errors raised inside the block into :class:`OutputWriteError`."""
+    try:
+        yield
+    except OutputWriteError:
+        raise
+    except OSError as exc:
+        raise write_error(exc, path) from None
+
+
+# ---------------------------------------------------------------- single files
+@contextlib.contextmanager
+def atomic_file(path: str | os.PathLike, *, gzip: bool = False, mode: int = 0o644
+                ) -> Iterator[IO[bytes]]:
+    """Binary file object writing to a temporary name beside ``path``; renamed to
+    ``path`` only when the block succeeds (removed otherwise).
+
+    gzip: compress (no name, mtime 0: reproducible bytes). mode: the file's permissions.
+    """
+    path = os.fspath(path)
+    folder = os.path.dirname(os.path.abspath(path))
+    with writing(path):
+        fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp",
+                                   dir=folder)
+    try:
+        with writing(path):
+            with os.fdopen(fd, "wb") as raw:
+                if gzip:
+                    with _gzip.GzipFile(filename="", mode="wb", fileobj=raw, compresslevel=6,
+                                        mtime=0) as gz:
+                        yield gz  # type: ignore[misc]
+                else:
+                    yield raw
+            os.chmod(tmp, mode)
+            os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def write_bytes_atomic(path: str | os.PathLike, data: bytes, mode: int = 0o644) -> None:
+    with atomic_file(path, mode=mode) as f:
+        f.write(data)
+
+
+def json_bytes(doc: Any) -> bytes:
+    """Strict JSON (non-finite floats as null, NumPy scalars and arrays as numbers)."""
+    return json.dumps(_finite(doc), indent=2, default=_json_default, allow_nan=False).encode()
+
+
+def write_json_atomic(path: str | os.PathLike, doc: Any, mode: int = 0o644) -> None:
+    write_bytes_atomic(path, json_bytes(doc), mode=mode)
+
+
+def _finite(o: Any) -> Any:
+    if isinstance(o, dict):
+        return {k: _finite(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_finite(v) for v in o]
+    if isinstance(o, float) or type(o).__name__ in ("float32", "float64", "float16"):
+        f = float(o)
+        return f if f == f and f not in (float("inf"), float("-inf")) else None
+    return o
+
+
+def _json_default(o: Any) -> Any:
+    if hasattr(o, "tolist"):  # NumPy scalars and arrays
+        return _finite(o.tolist())
+    if isinstance(o, os.PathLike):
+        return os.fspath(o)
+    raise TypeError(f"not JSON-serialisable: {type(o).__name__}")
+
+
+# ---------------------------------------------------------------- what a folder holds
+def read_report(outdir: str | os.PathLike) -> dict | None:
+    """The folder's report.json if it is a gpubake report (else None)."""
+    try:
+        report = json.loads((Path(outdir) / REPORT).read_text())
+    except (OSError, ValueError, UnicodeDecodeError):
+        return None
+    if not isinstance(report, dict) or "gpubake_version" not in report:
+        return None
+    return report
+
+
+def report_files(report: dict) -> list[str]:
+    """Every file a report.json says its folder holds (itself excluded)."""
+    at = report.get("atlases") or {}
+    names = [*(at.get("files") or []), *(at.get("hdr_files") or []),
+             *(report.get("outputs") or [])]
+    return list(dict.fromkeys(str(n) for n in names))
+
+
+def read_complete_report(outdir: str | os.PathLike) -> dict | None:
+    """The output's report.json if the folder is complete (every file it lists present)."""
+    report = read_report(outdir)
+    if report is None:
+        return None
+    for name in report_files(report):
+        if not (Path(outdir) / name).is_file():
+            return None
+    return report
+
+
+def foreign_entries(outdir: Path) -> list[str]:
+    """Entries of ``outdir`` that a gpubake output did not write (sorted)."""
+    try:
+        names = sorted(os.listdir(outdir))
+    except FileNotFoundError:
+        return []
+    if not names:
+        return []
+    report = read_report(outdir)
+    if report is None:
+        return names
+    own = set(report_files(report)) | set(_OWN_EXTRA)
+    return [n for n in names if n not in own or not (outdir / n).is_file()
+            or (outdir / n).is_symlink()]
+
+
+# ---------------------------------------------------------------- checking a target
+def _contains(folder: Path, path: Path) -> bool:
+    return path == folder or folder in path.parents
+
+
+def resolve_target(outdir: str | os.PathLike) -> Path:
+    """The absolute output path (a symlink to a folder is followed: the link stays)."""
+    p = Path(os.path.abspath(os.fspath(outdir)))
+    if p.is_symlink() and p.is_dir():
+        return p.resolve()
+    return Path(os.path.realpath(p.parent)) / p.name if p.name else p
+
+
+def check_target(outdir: str | os.PathLike, *, overwrite: bool = False,
+                 protect: Iterable[str | os.PathLike] = (), flag: str = "-o") -> Path:
+    """Refuse an output path that would lose a user's file; returns the resolved path.
+
+    protect: files the output folder must never contain (the input scene and every file
+    it references, a false-colour table). Raises :class:`OptionError` (exit 2).
+    """
+    target = resolve_target(outdir)
+    shown = os.fspath(outdir)
+    if target.exists() and not target.is_dir():
+        raise OptionError(f"{flag} {shown}: is a file, not a folder; gpubake writes a folder "
+                          "of files (choose a new folder name)")
+    if target.parent == target:
+        raise OptionError(f"{flag} {shown}: refusing to replace the root folder")
+    cwd = Path.cwd().resolve()
+    if _contains(target, cwd):
+        raise OptionError(f"{flag} {shown}: refusing to replace the current folder or one "
+                          "above it; choose a new folder, e.g. -o out")
+    home = Path.home().resolve() if os.environ.get("HOME") else None
+    if home is not None and _contains(target, home):
+        raise OptionError(f"{flag} {shown}: refusing to replace your home folder or one "
+                          "above it")
+    for f in protect:
+        fp = Path(os.path.realpath(os.fspath(f)))
+        if _contains(target, fp):
+            raise OptionError(f"{flag} {shown}: the output folder would contain {f}, an input "
+                              "of this bake; choose a folder that holds no input files "
+                              "(--overwrite does not change this)")
+    if target.is_dir():
+        if os.path.ismount(target):
+            raise OptionError(f"{flag} {shown}: is a mount point; gpubake replaces its output "
+                              "folder as a whole, so give a folder inside it")
+        sweep(target)
+        foreign = foreign_entries(target)
+        if foreign and not overwrite:
+            more = f" and {len(foreign) - 1} more" if len(foreign) > 1 else ""
+            raise OptionError(
+                f"{flag} {shown}: the folder holds files gpubake did not write (first: "
+                f"{foreign[0]}{more}); gpubake replaces only an empty folder or a previous "
+                "gpubake output. Choose another folder, or pass --overwrite to replace it")
+    return target
+
+
+# ---------------------------------------------------------------- staging
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def sweep(outdir: str | os.PathLike) -> list[Path]:
+    """Remove ``.NAME.partial-PID`` / ``.NAME.old-PID`` beside ``outdir`` left by
+    processes that no longer run; returns what was removed."""
+    outdir = Path(outdir)
+    removed = []
+    if not outdir.parent.is_dir():
+        return removed
+    for kind in ("partial", "old"):
+        for left in outdir.parent.glob(f".{outdir.name}.{kind}-*"):
+            pid = left.name.rsplit("-", 1)[-1]
+            if pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
+                shutil.rmtree(left, ignore_errors=True)
+                removed.append(left)
+    return removed
+
+
+def stage_dir(outdir: str | os.PathLike) -> Path:
+    """A fresh temporary folder beside ``outdir`` (leftovers of dead processes swept)."""
+    outdir = Path(outdir)
+    with writing(outdir.parent):
+        outdir.parent.mkdir(parents=True, exist_ok=True)
+        sweep(outdir)
+        tmp = outdir.parent / f".{outdir.name}.partial-{os.getpid()}"
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        tmp.mkdir()
+    return tmp
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Atomically swap two paths (Linux renameat2 RENAME_EXCHANGE); False if unsupported."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        fn = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    return fn(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0
+
+
+def commit_dir(tmp: Path, outdir: Path) -> None:
+    """Move the finished folder into place. Where the kernel can swap two folders in one
+    step the output path always holds a complete output (the previous one, then the new
+    one); elsewhere there is a moment with none, never a mix."""
+    with writing(outdir):
+        if outdir.exists():
+            if _exchange(tmp, outdir):
+                shutil.rmtree(tmp, ignore_errors=True)  # tmp now holds the previous output
+                return
+            old = outdir.parent / f".{outdir.name}.old-{os.getpid()}"
+            os.replace(outdir, old)
+            os.replace(tmp, outdir)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, outdir)
+
+
+@contextlib.contextmanager
+def staged(outdir: str | os.PathLike) -> Iterator[Path]:
+    """Yield a staging folder for ``outdir``; on success it replaces ``outdir``, on any
+    error or interruption it is removed (``outdir`` stays as it was). OS errors while
+    writing become :class:`OutputWriteError`. Check the target first
+    (:func:`check_target`)."""
+    outdir = Path(outdir)
+    tmp = stage_dir(outdir)
+    try:
+        with writing(tmp):
+            yield tmp
+        commit_dir(tmp, outdir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+__all__ = ["REPORT", "atomic_file", "check_target", "commit_dir", "foreign_entries",
+           "json_bytes", "read_complete_report", "read_report", "report_files",
+           "resolve_target", "stage_dir", "staged", "sweep", "write_bytes_atomic",
+           "write_error", "write_json_atomic", "writing"]

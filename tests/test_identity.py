@@ -1,0 +1,53 @@
+"""The room's outputs are byte-identical to those recorded before the front-end redesign
+(tests/data/room_outputs.json, made by the code of commit 37142b9 on llvmpipe), and every
+front end -- the command line, the Python API, batch -- writes the same bytes."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+GOLDEN = json.loads((Path(__file__).parent / "data" / "room_outputs.json").read_text())
+
+
+def _digests(folder: Path) -> dict[str, str]:
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.iterdir())
+            if p.name != "report.json"}
+
+
+def _demo(out: Path, args: list[str]) -> dict:
+    r = subprocess.run([sys.executable, "-m", "gpubake", "demo", "-o", str(out), "-q", *args],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    return json.loads((out / "report.json").read_text())
+
+
+@pytest.mark.gl
+@pytest.mark.parametrize("case", sorted(GOLDEN))
+def test_room_outputs_byte_identical(tmp_path, case):
+    want = GOLDEN[case]
+    report = _demo(tmp_path / case, want["args"])
+    if report["renderer"] != want["renderer"]:
+        pytest.skip(f"recorded on {want['renderer']}, this is {report['renderer']}")
+    assert _digests(tmp_path / case) == want["files"]
+
+
+@pytest.mark.gl
+def test_front_ends_write_the_same_bytes(tmp_path, room_path):
+    from gpubake.batch import BatchEntry, run_batch
+    from gpubake.options import build_options
+    from gpubake.pipeline import bake
+
+    args = {"atlas_size": 1024, "format": "vrml,gltf"}
+    _demo(tmp_path / "cli", ["--atlas-size", "1024", "--format", "vrml,gltf"])
+    bake(room_path, tmp_path / "api", build_options({**args, "quiet": True}))
+    run_batch([BatchEntry(room_path, tmp_path / "batch" / "room", {})],
+              build_options(args), report_path=tmp_path / "batch" / "batch.json", quiet=True)
+    cli = _digests(tmp_path / "cli")
+    assert cli and _digests(tmp_path / "api") == cli
+    assert _digests(tmp_path / "batch" / "room") == cli
