@@ -16,6 +16,7 @@ one list each, shared by every front end.
 
 from __future__ import annotations
 
+import contextvars
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
@@ -32,6 +33,9 @@ from .minimise import MinimiseOptions
 BACKENDS = ("gl", "reference")
 GL_BACKENDS = ("auto", "egl", "osmesa")
 GENERATED = "generated"  # false_color value of a scale made from fc_max, fc_steps...
+# how messages name options while build_options assembles a BakeOptions ("cli": flags)
+_STYLE: contextvars.ContextVar[str] = contextvars.ContextVar("gpubake_option_style",
+                                                             default="name")
 
 
 @dataclass(frozen=True)
@@ -190,26 +194,27 @@ class BakeOptions:
         object.__setattr__(self, "formats", tuple(self.formats))
         object.__setattr__(self, "tonemap_params", dict(self.tonemap_params))
         lay = self.layout
+        style = _STYLE.get()
         for name, value in (("atlas_size", lay.atlas_size), ("texel_size", lay.texel_size),
                             ("padding", lay.padding), ("align", lay.align),
                             ("max_error", self.minimise.max_error),
                             ("page_memory", self.page_memory_mb), ("device", self.device),
                             ("exposure", self.exposure), ("fc_max", self.fc_max),
                             ("fc_steps", self.fc_steps), ("fc_log", self.fc_log)):
-            _check_value(SPEC[name], value, SPEC[name].name)
+            _check_value(SPEC[name], value, _label(SPEC[name], style))
         for name, value in (("backend", self.backend), ("gl", self.gl_backend),
                             ("tonemap", self.tonemap), ("primaries", self.primaries),
                             ("fc_palette", self.fc_palette), ("png", self.png)):
-            _check_value(SPEC[name], value, SPEC[name].name)
+            _check_value(SPEC[name], value, _label(SPEC[name], style))
         for f in self.formats:
             if f not in FORMATS:
                 raise OptionError(f"unknown format {f!r}; choose from {', '.join(FORMATS)}")
         if not self.formats:
             raise OptionError(f"no output format; choose from {', '.join(FORMATS)}")
         if 2 * lay.padding + 1 > lay.atlas_size:
-            raise OptionError(f"padding {lay.padding} leaves no room for a chart on a "
-                              f"{lay.atlas_size}-texel page")
-        _check_rules(self, set())
+            raise OptionError(f"{_label(SPEC['padding'], style)} {lay.padding} leaves no room "
+                              f"for a chart on a {lay.atlas_size}-texel page")
+        _check_rules(self, set(), style)
 
     # ------------------------------------------------------------ views
     @property
@@ -275,7 +280,12 @@ def _plain(value: Any) -> str:
         text = str(value)
         return text if len(text) <= 30 else f"an integer of {len(text)} digits"
     if isinstance(value, float):
-        return repr(float(value)) if math.isfinite(value) else str(float(value))
+        v = float(value)
+        if not math.isfinite(v):
+            return str(v)
+        if v.is_integer() and abs(v) < 1e6:
+            return str(int(v))
+        return f"{v:g}" if abs(v) >= 1e6 else repr(v)
     try:
         f = float(value)
         return _plain(int(f)) if f.is_integer() and abs(f) < 1e15 else _plain(f)
@@ -416,9 +426,9 @@ def _check_rules(o: BakeOptions, given: set[str], style: str = "name") -> None:
                           f"with the band table {lab('false_color')} {o.false_color}")
     for name in GENERATED_SCALE:
         if set_(name) and not generated:
-            why = "a band table" if fc else "no false colours"
+            why = "a band table is given instead" if fc else "no false colours are asked for"
             raise OptionError(f"{lab(name)} applies to a generated false-colour scale "
-                              f"({lab('fc_max')}), not to {why}")
+                              f"({lab('fc_max')}), but {why}")
     if set_("fc_contours") and not fc:
         raise OptionError(f"{lab('fc_contours')} needs false colours ({lab('false_color')} "
                           f"or {lab('fc_max')})")
@@ -527,6 +537,7 @@ def _assemble(base: BakeOptions, flat: dict[str, Any], style: str) -> BakeOption
                      texture_density=flat["texture_density"])
     minimise = replace(base.minimise, max_error=flat["max_error"])
     params = {n: flat[n] for n in TONEMAP_PARAMS if flat[n] != SPEC[n].default}
+    token = _STYLE.set(style)
     try:
         return BakeOptions(
             layout=layout, minimise=minimise, backend=flat["backend"], gl_backend=flat["gl"],
@@ -537,14 +548,8 @@ def _assemble(base: BakeOptions, flat: dict[str, Any], style: str) -> BakeOption
             fc_contours=flat["fc_contours"], hdr=flat["hdr"], png=flat["png"],
             page_memory_mb=flat["page_memory"], check=flat["check"], gzip=flat["gzip"],
             collision=flat["collision"], quiet=flat["quiet"])
-    except OptionError as exc:
-        if style != "cli":
-            raise
-        msg = str(exc)
-        for s in SPECS:  # field names in messages -> flags
-            msg = msg.replace(f"{s.name} ", f"{s.flag} ", 1) if msg.startswith(s.name + " ") \
-                else msg
-        raise OptionError(msg) from None
+    finally:
+        _STYLE.reset(token)
 
 
 def false_color_table(opts: BakeOptions):

@@ -80,6 +80,7 @@ def atomic_file(path: str | os.PathLike, *, gzip: bool = False, mode: int = 0o64
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
     with writing(path):
+        os.makedirs(folder, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp",
                                    dir=folder)
     try:

@@ -12,16 +12,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gpubake.batch import (
-    apply_overrides,
-    input_hash,
-    load_jobs,
-    preflight,
-    read_complete_report,
-)
+from gpubake.batch import ROW_OPTIONS, input_hash, load_jobs
 from gpubake.cli import main
 from gpubake.errors import OptionError, SceneReferenceError
-from gpubake.pipeline import BakeOptions
+from gpubake.exchange.preflight import preflight
+from gpubake.options import BakeOptions, build_options
+from gpubake.outdir import read_complete_report
 from gpubake.synth import MaterialSpec, MeshSpec, SceneSpec, TextureSpec, quad_grid, write_scene
 
 FAST = ["--atlas-size", "128", "--texel-size", "0.05"]
@@ -184,16 +180,16 @@ def test_manifest_errors(tmp_path):
 
 
 def test_options_from_manifests_are_typed_and_checked():
-    o = apply_overrides(BakeOptions(), {"atlas_size": "512", "texel_size": 0.1, "hdr": "yes",
+    o = build_options({"atlas_size": "512", "texel_size": 0.1, "hdr": "yes",
                                         "format": ["vrml", "x3d"], "no_collision": True,
-                                        "layout.padding": 2})
+                       "layout.padding": 2})
     assert o.layout.atlas_size == 512 and o.layout.texel_size == 0.1 and o.layout.padding == 2
     assert o.hdr is True and o.formats == ("vrml", "x3d") and o.collision is False
     for bad in ({"atlas_size": "big"}, {"atlas_size": 1.5}, {"hdr": "perhaps"},
                 {"format": "obj"}, {"texel_size": -1}, {"texel_size": "nan"},
                 {"gl_backend": "egl"}, {"quiet": True}, {"tonemap": "nope"}, {"x": 1}):
         with pytest.raises(OptionError):
-            apply_overrides(BakeOptions(), bad)
+            build_options(bad, allow=ROW_OPTIONS)
 
 
 def test_input_hash_covers_files_options_and_tables(tmp_path):
@@ -203,7 +199,7 @@ def test_input_hash_covers_files_options_and_tables(tmp_path):
     assert [f["file"] for f in files] == ["s.gltf", "s.bin"]
     assert input_hash(s, base)[0] == h0
     assert input_hash(s, BakeOptions(quiet=True, gl_backend="osmesa"))[0] == h0  # runtime only
-    assert input_hash(s, apply_overrides(base, {"atlas_size": 512}))[0] != h0
+    assert input_hash(s, base.replace(atlas_size=512))[0] != h0
     data = (tmp_path / "s.bin").read_bytes()
     (tmp_path / "s.bin").write_bytes(data[:-1] + bytes([data[-1] ^ 1]))
     assert input_hash(s, base)[0] != h0

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 
-from gpubake.batch import report_files
+from gpubake.outdir import report_files
 
 ROOM = Path(__file__).resolve().parent.parent / "gpubake" / "data" / "room.glb"
 OPTS = {"A": ["--atlas-size", "256", "--texel-size", "0.08"],

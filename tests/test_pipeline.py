@@ -195,7 +195,12 @@ def test_rebake_replaces_output_and_clears_leftovers(tmp_path):
     (out / "stale.txt").write_text("from an older bake")
     dead = tmp_path / ".o.partial-999999999"  # a killed bake's temporary folder
     dead.mkdir()
-    assert main(["bake", str(scene), "-o", str(out), "-q", "--texel-size", "0.1"]) == 0
+    # a folder holding a file gpubake did not write is refused, untouched ...
+    assert main(["bake", str(scene), "-o", str(out), "-q", "--texel-size", "0.1"]) == 2
+    assert (out / "stale.txt").read_text() == "from an older bake"
+    # ... and replaced with --overwrite
+    assert main(["bake", str(scene), "-o", str(out), "-q", "--texel-size", "0.1",
+                 "--overwrite"]) == 0
     assert not (out / "stale.txt").exists() and (out / "report.json").is_file()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["o", "q.glb"]
 
@@ -235,7 +240,7 @@ def test_png_encodings_are_lossless_and_ordered(tmp_path):
 
 
 def test_page_store_budget_spills_and_returns_memory(tmp_path):
-    from gpubake.pipeline import PageStore, _Budget
+    from gpubake.pagestore import Budget, PageStore
     from gpubake.stages import BakedPage
 
     rng = np.random.default_rng(1)
@@ -245,7 +250,7 @@ def test_page_store_budget_spills_and_returns_memory(tmp_path):
         owner = rng.integers(-1, 50, (8, 16)).astype(np.int32)
         return BakedPage(i, rgba[:, :, :3], owner >= 0, owner), rgba[:, :, :3].copy(), owner
 
-    budget = _Budget(2 * 8 * 16 * 16)  # room for two pages
+    budget = Budget(2 * 8 * 16 * 16)  # room for two pages
     store = PageStore(tmp_path / "spill", budget)
     kept = {}
     for i in range(3):

@@ -163,7 +163,7 @@ def test_corrupt_json(tmp_path, capsys):
 def test_not_gltf(tmp_path, capsys):
     p = tmp_path / "scene.glb"
     p.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(100))
-    _run_bad(tmp_path, p, 3, ["corrupt glTF JSON"], capsys)
+    _run_bad(tmp_path, p, 3, ["not a glTF 2.0 file", ".glb"], capsys)
 
 
 def test_missing_file(tmp_path, capsys):

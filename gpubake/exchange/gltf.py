@@ -9,12 +9,8 @@ the mesh (name and index), the attribute and the first bad element.
 
 from __future__ import annotations
 
-import base64
-import json
 import math
 import os
-import struct
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +27,7 @@ from ..stages import (
     Scene,
     Texture,
 )
+from .container import Container, count_paths, plain, read_container, scene_roots
 from .images import decode_image
 
 _COMPONENT = {
@@ -46,135 +43,11 @@ _NORM_DIV = {5120: 127.0, 5121: 255.0, 5122: 32767.0, 5123: 65535.0}
 MAX_NODE_INSTANCES = 1_000_000  # node visits when flattening (a shared node counts per parent)
 
 
-@dataclass
-class _Doc:
-    path: Path
-    json: dict
-    bin: bytes | None
-    buffers: list[bytes | None]
-    files: list[str]
-
-
-def _read_document(path: Path) -> _Doc:
-    if not path.exists():
-        raise SceneFileError(f"{path}: no such file")
-    data = path.read_bytes()
-    binchunk = None
-    if data[:4] == b"glTF":
-        if len(data) < 12:
-            raise SceneFileError(f"{path}: truncated GLB header ({len(data)} bytes)")
-        _magic, version, length = struct.unpack_from("<4sII", data, 0)
-        if version != 2:
-            raise SceneFileError(f"{path}: GLB version {version}, only glTF 2.0 is supported")
-        if length > len(data):
-            raise SceneFileError(
-                f"{path}: truncated GLB: header says {length} bytes, file has {len(data)}")
-        off = 12
-        chunks = []
-        while off < length:
-            if off + 8 > length:
-                raise SceneFileError(f"{path}: truncated GLB chunk header at byte {off}")
-            clen, ctype = struct.unpack_from("<II", data, off)
-            if off + 8 + clen > length:
-                raise SceneFileError(
-                    f"{path}: truncated GLB chunk at byte {off}: needs {clen} bytes, "
-                    f"{length - off - 8} left")
-            chunks.append((ctype, data[off + 8: off + 8 + clen]))
-            off += 8 + clen
-        if not chunks or chunks[0][0] != 0x4E4F534A:
-            raise SceneFileError(f"{path}: GLB has no JSON chunk first")
-        jbytes = chunks[0][1]
-        for ctype, cdata in chunks[1:]:
-            if ctype == 0x004E4942:
-                binchunk = cdata
-                break
-    else:
-        jbytes = data
-    try:
-        doc = json.loads(jbytes.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise SceneFileError(f"{path}: corrupt glTF JSON: {exc}") from None
-    if not isinstance(doc, dict) or "asset" not in doc:
-        raise SceneFileError(f"{path}: not a glTF document (no 'asset')")
-    ver = str(doc["asset"].get("version", ""))
-    if not ver.startswith("2."):
-        raise SceneFileError(f"{path}: glTF version {ver!r}, only 2.0 is supported")
-    return _Doc(path=path, json=doc, bin=binchunk, buffers=[], files=[str(path)])
-
-
-def _resolve_uri(doc: _Doc, uri: str, what: str) -> bytes:
-    if uri.startswith("data:"):
-        try:
-            header, payload = uri.split(",", 1)
-            if ";base64" in header:
-                return base64.b64decode(payload, validate=True)
-            from urllib.parse import unquote_to_bytes
-
-            return unquote_to_bytes(payload)
-        except (ValueError, base64.binascii.Error) as exc:
-            raise SceneFileError(f"{doc.path}: {what}: corrupt data URI: {exc}") from None
-    from urllib.parse import unquote
-
-    rel = unquote(uri)
-    if "://" in rel or rel.startswith(("/", "\\")) or os.path.isabs(rel) or (
-        len(rel) > 1 and rel[1] == ":"
-    ):
-        raise SceneReferenceError(
-            f"{doc.path}: {what}: URI {uri!r} is absolute; only files inside the scene's "
-            "folder may be referenced")
-    base = doc.path.parent.resolve()
-    target = (base / rel).resolve()
-    if base != target and base not in target.parents:
-        raise SceneReferenceError(
-            f"{doc.path}: {what}: URI {uri!r} escapes the scene's folder {base}")
-    if not target.is_file():
-        raise SceneReferenceError(f"{doc.path}: {what}: file {uri!r} not found ({target})")
-    doc.files.append(str(target))
-    return target.read_bytes()
-
-
-def _get(doc: _Doc, key: str, index: Any, where: str) -> dict:
-    items = doc.json.get(key, [])
-    if not isinstance(index, int) or isinstance(index, bool) or not 0 <= index < len(items):
-        raise SceneReferenceError(
-            f"{doc.path}: {where}: {key[:-1]} index {index!r} does not exist "
-            f"({len(items)} {key} in the file)")
-    return items[index]
-
-
-def _buffer(doc: _Doc, index: int, where: str) -> bytes:
-    buf = _get(doc, "buffers", index, where)
-    while len(doc.buffers) <= index:
-        doc.buffers.append(None)
-    if doc.buffers[index] is None:
-        if "uri" in buf:
-            data = _resolve_uri(doc, buf["uri"], f"buffer {index}")
-        else:
-            if doc.bin is None:
-                raise SceneFileError(f"{doc.path}: buffer {index} has no URI and no GLB BIN chunk")
-            data = doc.bin
-        need = int(buf.get("byteLength", 0))
-        if len(data) < need:
-            raise SceneFileError(
-                f"{doc.path}: buffer {index} is truncated: {len(data)} bytes, byteLength {need}")
-        doc.buffers[index] = data
-    return doc.buffers[index]  # type: ignore[return-value]
-
-
-def _buffer_view(doc: _Doc, index: int, where: str) -> tuple[bytes, int, int, int | None]:
-    bv = _get(doc, "bufferViews", index, where)
-    data = _buffer(doc, bv.get("buffer", -1), f"bufferView {index}")
-    off = int(bv.get("byteOffset", 0))
-    length = int(bv.get("byteLength", 0))
-    if off + length > len(data):
-        raise SceneFileError(
-            f"{doc.path}: bufferView {index} ({where}) reaches byte {off + length} "
-            f"of a {len(data)}-byte buffer (truncated file?)")
-    return data, off, length, bv.get("byteStride")
+_Doc = Container  # the read document (container.py: GLB/JSON, URIs, buffers)
 
 
 def _accessor(doc: _Doc, index: Any, where: str) -> np.ndarray:
-    acc = _get(doc, "accessors", index, where)
+    acc = doc.get("accessors", index, where)
     ctype = acc.get("componentType")
     if ctype not in _COMPONENT:
         raise SceneDataError(f"{doc.path}: {where}: accessor {index} componentType {ctype!r}")
@@ -189,7 +62,7 @@ def _accessor(doc: _Doc, index: Any, where: str) -> np.ndarray:
     if "bufferView" not in acc:
         out = np.zeros((count, ncomp), dtype=dtype)
     else:
-        data, off, length, stride = _buffer_view(doc, acc["bufferView"], where)
+        data, off, length, stride = doc.buffer_view(acc["bufferView"], where)
         aoff = int(acc.get("byteOffset", 0))
         elem = csize * ncomp
         stride = int(stride) if stride else elem
@@ -229,32 +102,32 @@ def _node_matrix(node: dict) -> np.ndarray:
 
 
 def _walk_nodes(doc: _Doc) -> list[tuple[int, np.ndarray]]:
-    nodes = doc.json.get("nodes", [])
-    scenes = doc.json.get("scenes")
-    if scenes:
-        si = doc.json.get("scene", 0)
-        roots = _get(doc, "scenes", si, "scene")["nodes"] if scenes else []
-    else:
-        children = {c for n in nodes for c in n.get("children", [])}
-        roots = [i for i in range(len(nodes)) if i not in children]
+    """(node index, world matrix) of every node instance, depth first in file order.
+
+    The instances are counted first (container.count_paths, the preflight's walk):
+    a cycle or more than MAX_NODE_INSTANCES instances fails before any is walked.
+    """
+    roots = scene_roots(doc, strict=True)
+    counts = count_paths(doc, roots)
+    if counts.cycle is not None:
+        raise SceneDataError(f"{doc.path}: node {counts.cycle[0]} is its own ancestor (cycle)")
+    if counts.instances > MAX_NODE_INSTANCES:
+        raise SceneDataError(
+            f"{doc.path}: the node graph instances {counts.instances:,} nodes, more than "
+            f"{MAX_NODE_INSTANCES:,} (nodes shared by many parents multiply); flatten the "
+            "scene first")
     out: list[tuple[int, np.ndarray]] = []
-    stack = [(r, np.eye(4), ()) for r in reversed(roots)]
+    stack = [(r, np.eye(4)) for r in reversed(roots)]
     while stack:
-        if len(out) >= MAX_NODE_INSTANCES:
-            raise SceneDataError(
-                f"{doc.path}: the node graph instances more than {MAX_NODE_INSTANCES:,} nodes "
-                "(nodes shared by many parents multiply); flatten the scene first")
-        ni, parent, seen = stack.pop()
-        node = _get(doc, "nodes", ni, "scene graph")
-        if ni in seen:
-            raise SceneDataError(f"{doc.path}: node {ni} is its own ancestor (cycle)")
+        ni, parent = stack.pop()
+        node = doc.get("nodes", ni, "scene graph")
         m = parent @ _node_matrix(node)
         if not np.all(np.isfinite(m)):
             raise SceneDataError(f"{doc.path}: node {ni} ({node.get('name', '')!r}): "
                                  "transform has NaN/Inf")
         out.append((ni, m))
         for c in reversed(node.get("children", [])):
-            stack.append((c, m, seen + (ni,)))
+            stack.append((c, m))
     return out
 
 
@@ -262,7 +135,7 @@ def _first_bad(arr: np.ndarray, bad: np.ndarray) -> str:
     idx = np.argwhere(bad)[0]
     row = int(idx[0])
     comp = int(idx[1]) if idx.size > 1 else 0
-    return f"element {row} (component {comp}, value {arr[tuple(idx)]!r})"
+    return f"element {row} (component {comp}, value {plain(arr[tuple(idx)])})"
 
 
 def _check_finite(doc: _Doc, where: str, attr: str, arr: np.ndarray) -> None:
@@ -324,12 +197,12 @@ def _materials(doc: _Doc) -> tuple[list[Material], list[int]]:
         bct = pbr.get("baseColorTexture")
         if bct is not None:
             tex = bct.get("index")
-            t = _get(doc, "textures", tex, f"{where} baseColorTexture")
+            t = doc.get("textures", tex, f"{where} baseColorTexture")
             if "source" not in t:
                 raise SceneReferenceError(f"{doc.path}: {where}: texture {tex} has no image source")
-            _get(doc, "images", t["source"], f"{where} texture {tex}")
+            doc.get("images", t["source"], f"{where} texture {tex}")
             if "sampler" in t:
-                _get(doc, "samplers", t["sampler"], f"{where} texture {tex}")
+                doc.get("samplers", t["sampler"], f"{where} texture {tex}")
             if int(bct.get("texCoord", 0)) != 0:
                 raise SceneDataError(f"{doc.path}: {where}: baseColorTexture.texCoord must be 0")
         mats.append(Material(
@@ -344,11 +217,11 @@ def _load_texture(doc: _Doc, ti: int) -> Texture:
     img = doc.json["images"][t["source"]]
     what = f"image {t['source']} (texture {ti})"
     if "uri" in img:
-        data = _resolve_uri(doc, img["uri"], what)
+        data = doc.uri_bytes(img["uri"], what)
         hint = os.path.splitext(img["uri"].split("?")[0])[1] if not img["uri"].startswith(
             "data:") else ""
     elif "bufferView" in img:
-        buf, off, length, _ = _buffer_view(doc, img["bufferView"], what)
+        buf, off, length, _ = doc.buffer_view(img["bufferView"], what)
         data = buf[off:off + length]
         hint = ""
     else:
@@ -378,14 +251,15 @@ def _camera(doc: _Doc, walked: list[tuple[int, np.ndarray]]) -> Camera | None:
     for ni, m in walked:
         node = nodes[ni]
         if "camera" in node:
-            cam = _get(doc, "cameras", node["camera"], f"node {ni}")
+            cam = doc.get("cameras", node["camera"], f"node {ni}")
             p = cam.get("perspective")
             if not p:
                 continue
             pos = m[:3, 3]
             fwd = -m[:3, 2] / max(np.linalg.norm(m[:3, 2]), 1e-30)
             up = m[:3, 1] / max(np.linalg.norm(m[:3, 1]), 1e-30)
-            return Camera(position=tuple(pos), target=tuple(pos + fwd), up=tuple(up),
+            return Camera(position=tuple(map(float, pos)), target=tuple(map(float, pos + fwd)),
+                          up=tuple(map(float, up)),
                           yfov_rad=float(p.get("yfov", 0.8)),
                           aspect=float(p.get("aspectRatio", 4 / 3)),
                           name=str(node.get("name", cam.get("name", "camera"))))
@@ -404,7 +278,7 @@ def _camera(doc: _Doc, walked: list[tuple[int, np.ndarray]]) -> Camera | None:
 def load_gltf(path: str | os.PathLike) -> Scene:
     """Load and validate a .glb/.gltf scene. See module docstring and SCENE_FORMAT.md."""
     path = Path(path)
-    doc = _read_document(path)
+    doc = read_container(path)
     mats, tex_of = _materials(doc)
     default_mat = None
     walked = _walk_nodes(doc)
@@ -419,7 +293,7 @@ def load_gltf(path: str | os.PathLike) -> Scene:
         if "mesh" not in node:
             continue
         mesh_i = node["mesh"]
-        mesh = _get(doc, "meshes", mesh_i, f"node {ni}")
+        mesh = doc.get("meshes", mesh_i, f"node {ni}")
         mname = str(mesh.get("name", f"mesh{mesh_i}"))
         for pi, prim in enumerate(mesh.get("primitives", [])):
             where = f"mesh {mname!r} (index {mesh_i}), primitive {pi}"
@@ -469,7 +343,7 @@ def load_gltf(path: str | os.PathLike) -> Scene:
             tri = idx.reshape(-1, 3)
             if "material" in prim:
                 mi = prim["material"]
-                _get(doc, "materials", mi, where)
+                doc.get("materials", mi, where)
             else:
                 if default_mat is None:
                     default_mat = len(mats)

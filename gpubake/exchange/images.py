@@ -100,3 +100,92 @@ def write_image(path: str, pixels: np.ndarray, png: str = "fast") -> None:
     finally:
         out.close()
     os.replace(tmp, path)
+
+
+# ---------------------------------------------------------------- header sizes
+_HEAD = 1 << 18  # header bytes the hand parsers look at
+
+
+def _header_dims(head: bytes) -> tuple[int, int] | None:
+    """(width, height) from a PNG, JPEG or Radiance HDR header; None if unknown.
+
+    The fallback for what OpenImageIO cannot open: truncated or forged headers
+    (a PNG whose IHDR claims 100,000^2 pixels, with no image data behind it).
+    """
+    import re
+    import struct
+
+    if head[:8] == b"\x89PNG\r\n\x1a\n" and len(head) >= 24:
+        return struct.unpack(">II", head[16:24])
+    if head[:2] == b"\xff\xd8":
+        i = 2
+        while i + 9 < len(head):
+            if head[i] != 0xFF:
+                i += 1
+                continue
+            marker = head[i + 1]
+            if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7 or marker == 0xFF:
+                i += 1 if marker == 0xFF else 2
+                continue
+            seg = struct.unpack(">H", head[i + 2:i + 4])[0]
+            if marker in (0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD,
+                          0xCE, 0xCF):
+                h, w = struct.unpack(">HH", head[i + 5:i + 9])
+                return w, h
+            i += 2 + seg
+        return None
+    if head[:2] == b"#?":
+        m = re.search(rb"\n[-+]Y (\d+) [-+]X (\d+)\n", head[:8192])
+        if m:
+            return int(m.group(2)), int(m.group(1))
+    return None
+
+
+def _oiio_dims(name: str) -> tuple[int, int] | None:
+    """(width, height) of subimage 0 from OpenImageIO's header read (no pixels read)."""
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(name)
+    if inp is None:
+        oiio.geterror()  # clear the thread's error
+        return None
+    try:
+        spec = inp.spec()
+        return int(spec.width), int(spec.height)
+    finally:
+        inp.close()
+
+
+def image_size(source: bytes | str | os.PathLike) -> tuple[int, int] | None:
+    """(width, height) of an image file or of image bytes, from its header only.
+
+    Every format OpenImageIO opens (PNG, JPEG, EXR, TIFF, HDR, ...), whatever name or
+    MIME type it came with. Bytes are handed to OpenImageIO as an anonymous in-memory
+    file (Linux ``memfd``; the Python binding has no IOProxy), never a file on disk.
+    What OpenImageIO cannot open falls back to PNG/JPEG/HDR header parsing; None if
+    neither knows the size.
+    """
+    if isinstance(source, (bytes, bytearray, memoryview)):
+        data = bytes(source)
+        dims = None
+        if data and hasattr(os, "memfd_create"):
+            fd = os.memfd_create("gpubake-image", os.MFD_CLOEXEC)
+            try:
+                view = memoryview(data)
+                while view:
+                    view = view[os.write(fd, view):]
+                dims = _oiio_dims(f"/proc/self/fd/{fd}")
+            except OSError:
+                dims = None
+            finally:
+                os.close(fd)
+        return dims or _header_dims(data[:_HEAD])
+    path = os.fspath(source)
+    dims = _oiio_dims(path)
+    if dims is None:
+        try:
+            with open(path, "rb") as f:
+                dims = _header_dims(f.read(_HEAD))
+        except OSError:
+            return None
+    return dims
