@@ -70,34 +70,43 @@ def writing(path: str | os.PathLike | None = None) -> Iterator[None]:
 
 # ---------------------------------------------------------------- single files
 @contextlib.contextmanager
-def atomic_file(path: str | os.PathLike, *, gzip: bool = False, mode: int = 0o644
-                ) -> Iterator[IO[bytes]]:
-    """Binary file object writing to a temporary name beside ``path``; renamed to
-    ``path`` only when the block succeeds (removed otherwise).
-
-    gzip: compress (no name, mtime 0: reproducible bytes). mode: the file's permissions.
-    """
+def atomic_path(path: str | os.PathLike, *, mode: int = 0o644) -> Iterator[str]:
+    """A temporary path beside ``path`` (same extension: writers that choose the format by
+    it, such as OpenImageIO, still work) that is renamed to ``path`` when the block
+    succeeds and removed otherwise. The one atomic writer: every file gpubake writes
+    where a user looks goes through it."""
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
+    root, ext = os.path.splitext(os.path.basename(path))
     with writing(path):
         os.makedirs(folder, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp",
-                                   dir=folder)
+        fd, tmp = tempfile.mkstemp(prefix=f".{root}.", suffix=f".tmp{ext}", dir=folder)
+        os.close(fd)
     try:
         with writing(path):
-            with os.fdopen(fd, "wb") as raw:
-                if gzip:
-                    with _gzip.GzipFile(filename="", mode="wb", fileobj=raw, compresslevel=6,
-                                        mtime=0) as gz:
-                        yield gz  # type: ignore[misc]
-                else:
-                    yield raw
+            yield tmp
             os.chmod(tmp, mode)
             os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
+
+
+@contextlib.contextmanager
+def atomic_file(path: str | os.PathLike, *, gzip: bool = False, mode: int = 0o644
+                ) -> Iterator[IO[bytes]]:
+    """Binary file object writing ``path`` through :func:`atomic_path`.
+
+    gzip: compress (no name, mtime 0: reproducible bytes). mode: the file's permissions.
+    """
+    with atomic_path(path, mode=mode) as tmp, writing(path), open(tmp, "wb") as raw:
+        if gzip:
+            with _gzip.GzipFile(filename="", mode="wb", fileobj=raw, compresslevel=6,
+                                mtime=0) as gz:
+                yield gz  # type: ignore[misc]
+        else:
+            yield raw
 
 
 def write_bytes_atomic(path: str | os.PathLike, data: bytes, mode: int = 0o644) -> None:
@@ -321,7 +330,7 @@ def staged(outdir: str | os.PathLike) -> Iterator[Path]:
         raise
 
 
-__all__ = ["REPORT", "atomic_file", "check_target", "commit_dir", "foreign_entries",
+__all__ = ["REPORT", "atomic_file", "atomic_path", "check_target", "commit_dir", "foreign_entries",
            "json_bytes", "read_complete_report", "read_report", "report_files",
            "resolve_target", "stage_dir", "staged", "sweep", "write_bytes_atomic",
            "write_error", "write_json_atomic", "writing"]

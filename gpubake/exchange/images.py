@@ -77,11 +77,9 @@ def write_image(path: str, pixels: np.ndarray, png: str = "fast") -> None:
     h, w = pixels.shape[:2]
     c = 1 if pixels.ndim == 2 else pixels.shape[2]
     fmt = oiio.UINT8 if pixels.dtype == np.uint8 else oiio.FLOAT
-    root, ext = os.path.splitext(path)
-    tmp = f"{root}.tmp{os.getpid()}{ext}"
-    out = oiio.ImageOutput.create(tmp)
-    if out is None:
-        raise OSError(f"{path}: {oiio.geterror()}")
+    from ..outdir import atomic_file, atomic_path
+
+    ext = os.path.splitext(path)[1]
     spec = oiio.ImageSpec(w, h, c, fmt)
     if ext.lower() == ".exr":
         spec.attribute("compression", "zip")
@@ -92,14 +90,58 @@ def write_image(path: str, pixels: np.ndarray, png: str = "fast") -> None:
             spec.attribute("png:filter", filt)
     if c == 4:
         spec.alpha_channel = 3
+    data = _encode(oiio, path, spec, pixels)
+    if data is not None:
+        # the bytes reach the file through Python, whose write() reports a full disk
+        # (libpng/OpenEXR may not: a PNG truncated by ENOSPC was once seen to "succeed")
+        with atomic_file(path) as f:
+            f.write(data)
+        return
+    with atomic_path(path) as tmp:  # no memfd (not Linux): OpenImageIO writes the file
+        _write_oiio(oiio, path, tmp, tmp, spec, pixels)
+
+
+def _write_oiio(oiio, path: str, name: str, target: str, spec, pixels) -> None:
+    out = oiio.ImageOutput.create(name)  # the format by the name's extension
+    if out is None:
+        raise _write_failed(path, oiio.geterror())
+    ok = False
     try:
-        if not out.open(tmp, spec):
-            raise OSError(f"{path}: {out.geterror()}")
+        if not out.open(target, spec):
+            raise _write_failed(path, out.geterror())
         if not out.write_image(pixels):
-            raise OSError(f"{path}: {out.geterror()}")
+            raise _write_failed(path, out.geterror())
+        ok = True
     finally:
-        out.close()
-    os.replace(tmp, path)
+        closed = out.close()
+    if ok and not closed:
+        raise _write_failed(path, out.geterror())
+
+
+def _encode(oiio, path: str, spec, pixels) -> bytes | None:
+    """The encoded file in memory (an anonymous memfd); None where there is none."""
+    if not hasattr(os, "memfd_create"):
+        return None
+    fd = os.memfd_create("gpubake-image", os.MFD_CLOEXEC)
+    try:
+        _write_oiio(oiio, path, path, f"/proc/self/fd/{fd}", spec, pixels)
+        size = os.fstat(fd).st_size
+        return os.pread(fd, size, 0) if size else b""
+    finally:
+        os.close(fd)
+
+
+def _write_failed(path: str, message: str) -> OSError:
+    """OpenImageIO's error text as an OSError (ENOSPC when the disk is full)."""
+    import errno
+
+    text = message or "could not write the image"
+    low = text.lower()
+    if "no space" in low:
+        return OSError(errno.ENOSPC, "No space left on device", path)
+    if "permission denied" in low:
+        return OSError(errno.EACCES, "Permission denied", path)
+    return OSError(errno.EIO, text, path)
 
 
 # ---------------------------------------------------------------- header sizes

@@ -91,7 +91,7 @@ def clean_partials(job_dir: Path) -> None:
     """Remove temporary folders a killed bake left beside ``out``."""
     for p in job_dir.glob(".out.*"):
         shutil.rmtree(p, ignore_errors=True)
-    for p in [*job_dir.glob("result.zip.tmp*"), *job_dir.glob(".result.zip.*.tmp")]:
+    for p in [*job_dir.glob("result.zip.tmp*"), *job_dir.glob(".result.*.tmp.zip")]:
         p.unlink(missing_ok=True)
 
 
