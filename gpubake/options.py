@@ -237,11 +237,13 @@ class BakeOptions:
         return d
 
     def flat(self) -> dict[str, Any]:
-        """The options as flat names (the inverse of :func:`build_options`)."""
-        out: dict[str, Any] = {}
-        for s in SPECS:
-            out[s.name] = _get(self, s.name)
-        return out
+        """The options that differ from the defaults, by flat names: the inverse of
+        :func:`build_options` (``build_options(o.flat()) == o``)."""
+        return {k: v for k, v in self._values().items() if v != SPEC[k].default}
+
+    def _values(self) -> dict[str, Any]:
+        """Every option by flat name."""
+        return {s.name: _get(self, s.name) for s in SPECS}
 
     def replace(self, **values: Any) -> BakeOptions:
         """A copy with flat-named values changed (validated as :func:`build_options`)."""
@@ -319,7 +321,7 @@ def _number(spec: Spec, value: Any, label: str) -> float:
     return v
 
 
-def _in_range(spec: Spec, v: float, label: str) -> None:
+def _in_range(spec: Spec, v: float | int, label: str) -> None:
     lo, hi = spec.lo, spec.hi
     bad_lo = lo is not None and (v <= lo if spec.lo_open else v < lo)
     bad_hi = hi is not None and v > hi
@@ -352,7 +354,7 @@ def convert(spec: Spec, value: Any, label: str) -> Any:
         if kind == "int":
             if not v.is_integer():
                 raise OptionError(f"{label}: expected an integer, got {_plain(value)}")
-            _in_range(spec, v, label)
+            _in_range(spec, int(v), label)
             return int(v)
         _in_range(spec, v, label)
         return v
@@ -504,7 +506,7 @@ def build_options(values: Mapping[str, Any] | None = None, *, base: BakeOptions 
     if not isinstance(values, Mapping):
         raise OptionError(f"options must be an object of name: value, got {_plain(values)}")
     allowed = set(SPEC) if allow is None else set(allow)
-    flat = base.flat()
+    flat = base._values()
     given: set[str] = set()
     for raw, value in values.items():
         key = str(raw).strip().replace("-", "_").lstrip("_")
