@@ -84,9 +84,9 @@ def machine() -> dict:
 
 
 def renderer() -> str:
-    from gpubake.gl.context import get_context, renderer_string
+    from gpubake.gl.session import shared_session
 
-    return renderer_string(get_context())
+    return shared_session().renderer
 
 
 def fmt_table(headers: list[str], rows: list[list], title: str | None = None) -> str:
@@ -231,11 +231,12 @@ def throughput(scene, layout, pages=None, repeat: int = 1, progress: bool = True
     import numpy as np
 
     from gpubake.gl.bake import GLBaker
-    from gpubake.gl.context import get_context
+    from gpubake.gl.session import shared_session
     from gpubake.layout import face_data, page_faces
 
-    ctx = get_context()
-    baker = GLBaker(ctx, scene.materials, scene.textures)
+    session = shared_session()  # the one session of this process: Ceiling uses its ctx
+    ctx = session.make_current()
+    baker = GLBaker(session, scene.materials, scene.textures)
     ceil = Ceiling(ctx, baker)
     pages = range(layout.page_count) if pages is None else pages
     fmat = scene.material[layout.face_tri]

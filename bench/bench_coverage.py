@@ -6,7 +6,7 @@ Scenes:
   tiled  - a jittered grid of quads split into two triangles each, tiling the
            page (a dense lightmap page: every texel covered, ~2 faces/texel on
            edges);
-  mixed  - reference.random_triangles without the "large" kind (slivers,
+  mixed  - tests/helpers/generators.random_triangles without the "large" kind (slivers,
            sub-texel, edge/corner-snapped, normal up to 40 texels).
 """
 
@@ -14,11 +14,18 @@ from __future__ import annotations
 
 import argparse
 import resource
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
-from gpubake import reference as R
+ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from gpubake import reference as R  # noqa: E402
+from tests.helpers.generators import TRIANGLE_KINDS, random_triangles  # noqa: E402
 
 
 def tiled(n_faces: int, size: int, rng: np.random.Generator) -> np.ndarray:
@@ -41,10 +48,10 @@ def main() -> None:
     ap.add_argument("--chunk", type=int, default=R.DEFAULT_CHUNK)
     args = ap.parse_args()
     rng = np.random.default_rng(0)
-    kinds = [k for k in R.TRIANGLE_KINDS if k != "large"]
+    kinds = [k for k in TRIANGLE_KINDS if k != "large"]
     scenes = {
         "tiled": tiled(args.faces, args.size, rng),
-        "mixed": R.random_triangles(rng, args.faces, args.size, args.size, kinds=kinds),
+        "mixed": random_triangles(rng, args.faces, args.size, args.size, kinds=kinds),
     }
     for name, xy in scenes.items():
         t0, c0 = time.perf_counter(), time.process_time()

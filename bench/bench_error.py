@@ -231,7 +231,12 @@ class _Half:
     def __init__(self, scene, opts) -> None:
         from gpubake.pipeline import make_baker
 
-        self.inner, self.renderer = make_baker(scene, opts)
+        gl = None
+        if opts.backend == "gl":
+            from gpubake.gl.session import shared_session
+
+            gl = shared_session(opts.gl_backend, opts.device)
+        self.inner, self.renderer = make_baker(scene, opts, gl=gl)
         self.renderer += " (RGBA16F emulated)"
 
     def __call__(self, i, size, faces, first):
@@ -274,7 +279,7 @@ class _Centre:
 
     def __init__(self, scene) -> None:
         from gpubake.gl.bake import GLBaker
-        from gpubake.gl.context import get_context, renderer_string
+        from gpubake.gl.session import shared_session
 
         _install_centre_patch()
 
@@ -284,9 +289,9 @@ class _Centre:
                 d[_CENTRE] = True
                 return d
 
-        ctx = get_context()
-        self.baker = CentreBaker(ctx, scene.materials, scene.textures)
-        self.renderer = renderer_string(ctx) + " (centre coverage emulated)"
+        session = shared_session()
+        self.baker = CentreBaker(session, scene.materials, scene.textures)
+        self.renderer = session.renderer + " (centre coverage emulated)"
 
     def __call__(self, i, size, faces, first):
         return self.baker.bake_page(i, size, faces, first)

@@ -302,13 +302,15 @@ def gpubake_pages(scene, layout, repeat: int) -> tuple[list, list, list[dict], s
     """GLBaker on every page + gutter fill, ``repeat`` times. Returns (filled pages,
     covered masks, per-run timings, renderer) of the last run."""
     from gpubake import post
+    from gpubake.gl.session import shared_session
     from gpubake.layout import face_data, page_faces
     from gpubake.pipeline import BakeOptions, make_baker
 
     runs = []
     for _ in range(repeat):
         t = time.perf_counter()
-        bake_page, rend = make_baker(scene, BakeOptions())
+        # the process's shared session: context and programs made on the first run only
+        bake_page, rend = make_baker(scene, BakeOptions(), gl=shared_session())
         t_init = time.perf_counter() - t
         t_bake = t_fill = 0.0
         filled, covered = [], []

@@ -12,7 +12,7 @@
   system is needed, and outputs are never half-written.
 
 Every worker process keeps one OpenGL context
-(:func:`gpubake.gl.context.get_context`), created and used on one dedicated
+(:func:`gpubake.gl.session.shared_session`), created and used on one dedicated
 thread (GL contexts are current per thread; Dask may run tasks on any thread
 of its pool). Workers need gpubake installed, Mesa (or a GPU) as for a local
 bake, and ``distributed`` (``pip install 'gpubake[dask]'``).

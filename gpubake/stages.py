@@ -15,7 +15,9 @@ Conventions used everywhere in gpubake:
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -234,11 +236,29 @@ class BakedPage:
     owner: np.ndarray
 
 
-@dataclass(frozen=True)
-class BakeReport:
-    """Counts and timings gathered along the pipeline, dumped to report.json."""
+class PageBaker(Protocol):
+    """What the pipeline bakes pages with: ``baker(index, size, faces, first_face)``.
 
-    data: dict = field(default_factory=dict)
+    ``index``: page index; ``size``: (width, height) in texels; ``faces``: the page's
+    faces (sorted by draw group, see :func:`draw_groups`); ``first_face``: global index
+    of ``faces``' first face: the returned owner map holds ``first_face + i`` (-1 where
+    nothing is covered).
+
+    Optional, looked up with ``getattr`` (not part of the protocol's type check):
+
+    * ``renderer: str``: what report.json names as the renderer;
+    * ``prepare(scene, layout) -> None``: called once per layout, before the pages
+      of that layout are baked (e.g. to check limits or upload the scene's textures).
+
+    :class:`gpubake.gl.bake.GLBaker` is one (its ``__call__`` is ``bake_page``).
+    """
+
+    def __call__(self, index: int, size: tuple[int, int], faces: FaceData,
+                 first_face: int) -> BakedPage: ...
+
+
+ProgressFn = Callable[[str, int, int], None]
+"""Progress callback: ``progress(stage, done, total)``, e.g. ("bake", 3, 12)."""
 
 
 @dataclass(frozen=True)

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from gpubake import reference
+from gpubake.check import relative_error
 from gpubake.gl.bake import GLBaker
-from gpubake.pipeline import relative_error
 from gpubake.stages import (
     CLAMP_TO_EDGE,
     MIRRORED_REPEAT,
@@ -18,6 +18,8 @@ from gpubake.stages import (
     draw_groups,
 )
 from gpubake.tolerances import TOL
+from tests.helpers.audit import coverage_audit
+from tests.helpers.generators import random_triangles
 
 pytestmark = pytest.mark.gl
 
@@ -48,8 +50,8 @@ def _faces(xy, rng, e_scale=100.0, mat=None, uv_scale=1.0, uv_offset=0.0):
         material=np.zeros(f, np.int32) if mat is None else mat)
 
 
-def _compare(ctx, faces, materials, textures, size):
-    baker = GLBaker(ctx, materials, textures)
+def _compare(gl_session, faces, materials, textures, size):
+    baker = GLBaker(gl_session, materials, textures)
     page = baker.bake_page(0, size, faces)
     L, covered, owner, area = reference.bake_page(
         faces.xy, faces.e_front, faces.e_back, faces.uv0, faces.material, materials, textures,
@@ -82,38 +84,38 @@ def _assert_close(page, L, covered, owner, area):
         assert rel.max() <= TOL.rel_max, rel.max()
 
 
-def test_random_triangles_all_kinds(ctx):
+def test_random_triangles_all_kinds(gl_session):
     rng = np.random.default_rng(7)
-    xy = reference.random_triangles(rng, 3000, 256, 256)
+    xy = random_triangles(rng, 3000, 256, 256)
     faces = _faces(xy, rng)
     mats = [Material("m", color=(0.9, 0.7, 0.5), kd=0.8, ktd=0.3, self_luminance=(1, 2, 3))]
-    page, L, covered, owner, area = _compare(ctx, faces, mats, [], (256, 256))
+    page, L, covered, owner, area = _compare(gl_session, faces, mats, [], (256, 256))
     _assert_close(page, L, covered, owner, area)
-    audit = reference.coverage_audit(faces.xy, 256, 256, page.owner)
+    audit = coverage_audit(faces.xy, 256, 256, page.owner)
     assert audit["missed_over_threshold"] == 0, audit
     assert audit["extra"] == 0, audit
 
 
-def test_random_vertex_values_on_well_shaped_triangles(ctx):
+def test_random_vertex_values_on_well_shaped_triangles(gl_session):
     """Independent random values at every corner (no smooth field) on non-sliver triangles."""
     rng = np.random.default_rng(8)
-    xy = reference.random_triangles(rng, 1500, 128, 128, kinds=("normal", "large", "edge"))
+    xy = random_triangles(rng, 1500, 128, 128, kinds=("normal", "large", "edge"))
     f = xy.shape[0]
     faces = FaceData(xy.astype(np.float32),
                      rng.uniform(0, 100, (f, 3, 3)).astype(np.float32),
                      rng.uniform(0, 100, (f, 3, 3)).astype(np.float32),
                      np.zeros((f, 3, 2)), np.zeros(f, np.int32))
     mats = [Material("m", kd=0.6, ktd=0.4)]
-    _assert_close(*_compare(ctx, faces, mats, [], (128, 128)))
+    _assert_close(*_compare(gl_session, faces, mats, [], (128, 128)))
 
 
 @pytest.mark.parametrize("wrap", [REPEAT, CLAMP_TO_EDGE, MIRRORED_REPEAT])
-def test_textured_tiled_uv(ctx, wrap):
+def test_textured_tiled_uv(gl_session, wrap):
     """uv0 up to 1e4 (tiled textures): the per-face integer shift keeps float32 exact."""
     from gpubake.layout import uv0_offset
 
     rng = np.random.default_rng(3)
-    xy = reference.random_triangles(rng, 800, 128, 128, kinds=("normal", "sliver", "subtexel"))
+    xy = random_triangles(rng, 800, 128, 128, kinds=("normal", "sliver", "subtexel"))
     # uv0 an affine image of the page position, as on real surfaces (a sliver in the
     # lightmap is a sliver in uv0 too), tiled up to 1e4 periods away from the origin
     rot = rng.normal(size=(800, 2, 2)) * 0.05
@@ -125,12 +127,12 @@ def test_textured_tiled_uv(ctx, wrap):
     faces = _faces(xy, rng)
     faces = FaceData(faces.xy, faces.e_front, faces.e_back, uv, faces.material)
     mats = [Material("m", kd=0.7, texture=0, self_luminance=(5, 5, 5))]
-    _assert_close(*_compare(ctx, faces, mats, [tex], (128, 128)))
+    _assert_close(*_compare(gl_session, faces, mats, [tex], (128, 128)))
 
 
-def test_illuminance_range_1e_6_to_1e9(ctx):
+def test_illuminance_range_1e_6_to_1e9(gl_session):
     rng = np.random.default_rng(11)
-    xy = reference.random_triangles(rng, 1000, 128, 128)
+    xy = random_triangles(rng, 1000, 128, 128)
     faces = _faces(xy, rng)
     # each face at its own magnitude between 1e-6 and 1e9 lux, varying by 2x over the face
     # (float32 keeps 24 bits relative to a face's own range, not across faces)
@@ -140,7 +142,7 @@ def test_illuminance_range_1e_6_to_1e9(ctx):
     faces = FaceData(faces.xy, ef.astype(np.float32), eb.astype(np.float32), faces.uv0,
                      faces.material)
     mats = [Material("m", kd=1.0, ktd=1.0)]
-    page, L, covered, owner, area = _compare(ctx, faces, mats, [], (128, 128))
+    page, L, covered, owner, area = _compare(gl_session, faces, mats, [], (128, 128))
     assert np.isfinite(page.luminance).all() and (page.luminance >= 0).all()
     both = page.covered & covered & (page.owner == owner)
     # per-face relative error: relative to each texel's own value (faces don't mix)
@@ -148,17 +150,17 @@ def test_illuminance_range_1e_6_to_1e9(ctx):
     assert np.percentile(rel, 99.9) <= TOL.rel_p999 and rel.max() <= TOL.rel_max
 
 
-def test_variants_and_multiple_materials(ctx):
+def test_variants_and_multiple_materials(gl_session):
     """Faces of 4 material variants drawn in one page: one draw call per variant."""
     rng = np.random.default_rng(5)
-    xy = reference.random_triangles(rng, 1200, 128, 128, kinds=("normal", "large"))
+    xy = random_triangles(rng, 1200, 128, 128, kinds=("normal", "large"))
     mat = np.sort(rng.integers(0, 4, 1200)).astype(np.int32)
     faces = _faces(xy, rng, mat=mat)
     tex = Texture("t", smooth_texture(rng, 8, 8))
     mats = [Material("plain", kd=0.5), Material("trans", kd=0.3, ktd=0.6),
             Material("emit", self_luminance=(100, 50, 10)),
             Material("tex", texture=0, ktd=0.2, self_luminance=(1, 1, 1))]
-    baker = GLBaker(ctx, mats, [tex])
+    baker = GLBaker(gl_session, mats, [tex])
     page = baker.bake_page(0, (128, 128), faces)
     assert baker.draw_calls == 4
     L, covered, owner, area = reference.bake_page(
@@ -166,21 +168,17 @@ def test_variants_and_multiple_materials(ctx):
     _assert_close(page, L, covered, owner, area)
 
 
-def test_analytic_triangle():
+def test_analytic_triangle(gl_session):
     """Hand-computed case: a right triangle with known corner illuminance and a constant
     texture; each texel is the exact linear function at its centre (or at the nearest
     point of the triangle for boundary texels)."""
-    pytest.importorskip("moderngl")
-    from gpubake.gl.context import get_context
-
-    ctx = get_context()
     xy = np.array([[[2.0, 2.0], [18.0, 2.0], [2.0, 18.0]]], np.float32)
     e = np.array([[[0, 0, 0], [160, 160, 160], [0, 320, 0]]], np.float32)
     faces = FaceData(xy, e, np.zeros_like(e), np.zeros((1, 3, 2), np.float32),
                      np.zeros(1, np.int32))
     tex = Texture("grey", np.full((2, 2, 3), 0.5, np.float32))
     mats = [Material("m", color=(1.0, 1.0, 1.0), kd=np.pi, texture=0)]
-    page = GLBaker(ctx, mats, [tex]).bake_page(0, (20, 20), faces)
+    page = GLBaker(gl_session, mats, [tex]).bake_page(0, (20, 20), faces)
     # L = 0.5 * pi * E / pi = 0.5 * E; E(x, y) = 10 (x - 2) [R], 20 (y - 2) [G] inside
     for j in range(20):
         for i in range(20):
@@ -201,11 +199,11 @@ def test_analytic_triangle():
             np.testing.assert_allclose(page.luminance[j, i], want, rtol=1e-5, atol=1e-4)
 
 
-def test_one_draw_call_per_variant_and_texture(ctx):
+def test_one_draw_call_per_variant_and_texture(gl_session):
     """Six materials, two variants and one texture: three draw calls, each material's
     own parameters still applied."""
     rng = np.random.default_rng(9)
-    xy = reference.random_triangles(rng, 600, 64, 64, kinds=("normal",))
+    xy = random_triangles(rng, 600, 64, 64, kinds=("normal",))
     mat = np.sort(rng.integers(0, 6, 600)).astype(np.int32)
     faces = _faces(xy, rng, mat=mat)
     tex = Texture("t", smooth_texture(rng, 8, 8))
@@ -215,7 +213,7 @@ def test_one_draw_call_per_variant_and_texture(ctx):
     order = np.argsort(draw_groups(mats)[mat], kind="stable")
     faces = FaceData(*(getattr(faces, k)[order] for k in ("xy", "e_front", "e_back", "uv0",
                                                            "material")))
-    baker = GLBaker(ctx, mats, [tex])
+    baker = GLBaker(gl_session, mats, [tex])
     page = baker.bake_page(0, (64, 64), faces)
     assert baker.draw_calls == 3
     _assert_close(page, *reference.bake_page(faces.xy, faces.e_front, faces.e_back, faces.uv0,

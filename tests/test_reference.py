@@ -14,6 +14,8 @@ from scipy.spatial import ConvexHull, QhullError
 
 from gpubake import reference as R
 from gpubake.stages import CLAMP_TO_EDGE, MIRRORED_REPEAT, REPEAT, Material, Texture
+from tests.helpers.audit import coverage_audit
+from tests.helpers.generators import TRIANGLE_KINDS, random_triangles
 
 # ---------------------------------------------------------------------------
 # independent helpers
@@ -203,7 +205,7 @@ def test_clip_area_matches_supersampling(seed):
 @pytest.mark.parametrize("kind", ["edge", "corner", "subtexel", "sliver"])
 def test_clip_area_matches_hull_on_generated_pairs(kind):
     rng = np.random.default_rng(13)
-    tris = R.random_triangles(rng, 60, 32, 32, kinds=[kind], max_size=4.0).astype(np.float64)
+    tris = random_triangles(rng, 60, 32, 32, kinds=[kind], max_size=4.0).astype(np.float64)
     pairs = R.coverage_pairs(tris, 32, 32)
     sel = rng.choice(pairs.face.size, min(150, pairs.face.size), replace=False)
     for k in sel:
@@ -226,7 +228,7 @@ def test_coverage_decision_is_exact():
     (vertices on / one ulp off texel lines and corners) also at large coordinates."""
     rng = np.random.default_rng(21)
     w = 4096
-    tris = R.random_triangles(rng, 70, w, w, kinds=["edge", "corner", "sliver"], max_size=3.0)
+    tris = random_triangles(rng, 70, w, w, kinds=["edge", "corner", "sliver"], max_size=3.0)
     far = tris[::2] + np.float32(w - 8) - np.floor(tris[::2].min(1, keepdims=True))
     tris[::2] = np.clip(far, 0, w).astype(np.float32)
     x0 = np.floor(tris.min(1)).astype(int) - 1
@@ -242,7 +244,7 @@ def test_coverage_decision_is_exact():
 def test_classification_consistent_with_plain_clipping():
     """Exact fast paths (area 0 / area 1) agree with clipping every pair."""
     rng = np.random.default_rng(7)
-    tris = R.random_triangles(rng, 3000, 64, 64).astype(np.float64)
+    tris = random_triangles(rng, 3000, 64, 64).astype(np.float64)
     x0 = np.floor(tris[:, :, 0].min(1)).astype(np.int64)
     y0 = np.floor(tris[:, :, 1].min(1)).astype(np.int64)
     ix = x0 + rng.integers(-1, 3, x0.size)
@@ -255,7 +257,7 @@ def test_classification_consistent_with_plain_clipping():
 def test_sum_of_texel_areas_equals_triangle_area():
     rng = np.random.default_rng(1)
     w = h = 200
-    tris = R.random_triangles(rng, 2500, w, h, max_size=30.0)
+    tris = random_triangles(rng, 2500, w, h, max_size=30.0)
     pairs = R.coverage_pairs(tris, w, h, chunk=50_000)
     tot = np.bincount(pairs.face, weights=pairs.area, minlength=len(tris))
     area = tri_area(tris)
@@ -265,10 +267,10 @@ def test_sum_of_texel_areas_equals_triangle_area():
     assert np.all((tot > 0) == (area > 0))
 
 
-@pytest.mark.parametrize("kind", R.TRIANGLE_KINDS)
+@pytest.mark.parametrize("kind", TRIANGLE_KINDS)
 def test_random_triangles_kinds(kind):
     rng = np.random.default_rng(3)
-    t = R.random_triangles(rng, 200, 128, 96, kinds=[kind])
+    t = random_triangles(rng, 200, 128, 96, kinds=[kind])
     assert t.shape == (200, 3, 2) and t.dtype == np.float32
     assert np.all(t[:, :, 0] >= 0) and np.all(t[:, :, 0] <= 128)
     assert np.all(t[:, :, 1] >= 0) and np.all(t[:, :, 1] <= 96)
@@ -394,7 +396,7 @@ def brute_owner(xy, w, h):
 
 def test_owner_matches_brute_force():
     rng = np.random.default_rng(5)
-    xy = R.random_triangles(rng, 40, 16, 12, max_size=5.0)
+    xy = random_triangles(rng, 40, 16, 12, max_size=5.0)
     r = R.rasterize(xy, 16, 12, chunk=97)
     owner, dist = brute_owner(xy, 16, 12)
     np.testing.assert_array_equal(r.owner, owner)
@@ -462,7 +464,7 @@ def test_ownership_tie_outside_both_faces():
         np.testing.assert_allclose(np.array(a)[np.argmax(r.bary[0, 0])], [0.5, 0.8])
     # duplicates: exact tie everywhere -> always face 0
     rng = np.random.default_rng(0)
-    t = R.random_triangles(rng, 1, 16, 16, kinds=["normal"], max_size=6.0)[0]
+    t = random_triangles(rng, 1, 16, 16, kinds=["normal"], max_size=6.0)[0]
     r = R.rasterize(np.array([t, t[::-1], t, t[[1, 2, 0]]]), 16, 16)
     assert set(r.owner[r.owner >= 0].tolist()) == {0}
 
@@ -477,7 +479,7 @@ def test_ownership_prefers_face_containing_centre():
 
 def test_rasterize_chunking_is_deterministic():
     rng = np.random.default_rng(11)
-    xy = R.random_triangles(rng, 600, 96, 80, max_size=10.0)
+    xy = random_triangles(rng, 600, 96, 80, max_size=10.0)
     ref = R.rasterize(xy, 96, 80)
     for chunk in (997, 20_000, 10**7):
         r = R.rasterize(xy, 96, 80, chunk=chunk)
@@ -485,7 +487,7 @@ def test_rasterize_chunking_is_deterministic():
         np.testing.assert_array_equal(r.bary, ref.bary)
         np.testing.assert_array_equal(r.area, ref.area)
         assert r.candidates == ref.candidates and r.pairs == ref.pairs
-    small = R.random_triangles(rng, 6, 12, 12, max_size=4.0)
+    small = random_triangles(rng, 6, 12, 12, max_size=4.0)
     np.testing.assert_array_equal(
         R.rasterize(small, 12, 12, chunk=1).owner, R.rasterize(small, 12, 12).owner
     )
@@ -505,8 +507,8 @@ def test_rasterize_clips_to_page_and_ignores_degenerate():
 
 def test_rasterize_speed():
     rng = np.random.default_rng(2)
-    kinds = [k for k in R.TRIANGLE_KINDS if k != "large"]
-    xy = R.random_triangles(rng, 4000, 512, 512, kinds=kinds, max_size=20.0)
+    kinds = [k for k in TRIANGLE_KINDS if k != "large"]
+    xy = random_triangles(rng, 4000, 512, 512, kinds=kinds, max_size=20.0)
     t0 = time.perf_counter()
     r = R.rasterize(xy, 512, 512)
     dt = time.perf_counter() - t0
@@ -701,10 +703,10 @@ def test_analytic_bake_exact_interior_values():
 
 def test_coverage_audit():
     rng = np.random.default_rng(9)
-    xy = R.random_triangles(rng, 300, 64, 64, max_size=8.0)
+    xy = random_triangles(rng, 300, 64, 64, max_size=8.0)
     r = R.rasterize(xy, 64, 64)
-    rep = R.coverage_audit(xy, 64, 64, r.owner)
-    assert R.coverage_audit(xy, 64, 64, r.owner, ref=r)["ok"]
+    rep = coverage_audit(xy, 64, 64, r.owner)
+    assert coverage_audit(xy, 64, 64, r.owner, ref=r)["ok"]
     assert rep["ok"] and rep["missed"] == 0 and rep["extra"] == 0 and rep["owner_mismatch"] == 0
     assert rep["ref_covered"] == rep["gpu_covered"] == int((r.owner >= 0).sum())
 
@@ -723,7 +725,7 @@ def test_coverage_audit():
     tm = multi[0]
     other = pairs.face[(t == tm) & (pairs.face != r.owner.reshape(-1)[tm])][0]
     g.reshape(-1)[tm] = other
-    rep = R.coverage_audit(xy, 64, 64, g)
+    rep = coverage_audit(xy, 64, 64, g)
     assert rep["missed"] == 1 and rep["missed_over_threshold"] == 1
     assert rep["max_missed_area"] == r.area[j, i]
     assert rep["missed_texels"].tolist() == [[i, j]]

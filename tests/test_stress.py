@@ -41,11 +41,6 @@ from gpubake.tolerances import TOL
 pytestmark = pytest.mark.gl
 
 
-@pytest.fixture(autouse=True)
-def _needs_gl(gl_ctx):
-    """Skip (via conftest's session context) where no OpenGL 4.5 context exists."""
-    yield
-
 CLAMP, MIRROR, REPEAT = 33071, 33648, 10497
 
 

@@ -13,7 +13,7 @@ import moderngl
 import numpy as np
 
 from ..stages import BakedPage, FaceData, Material, Texture, draw_groups
-from .programs import program
+from .session import GLSession, GLSessionReleasedError, as_session
 
 
 def texture_pixel_coords(uv0: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray,
@@ -47,16 +47,32 @@ def _interleave(cols: list[np.ndarray], fmt: list[str], rows: int) -> bytes:
 
 
 class GLBaker:
-    """Holds GL objects reused across pages (textures, framebuffers)."""
+    """Holds GL objects reused across pages (textures, framebuffers) in one GLSession.
 
-    def __init__(self, ctx: moderngl.Context, materials: Sequence[Material],
+    session: the :class:`~gpubake.gl.session.GLSession` to draw with (programs come
+    from ``session.program``). :meth:`release` frees the baker's objects; the session
+    (context, programs) stays until ``session.release()``. A page baker in the sense
+    of :class:`gpubake.stages.PageBaker` (``baker(index, size, faces, first_face)``).
+    """
+
+    def __init__(self, session: GLSession | moderngl.Context, materials: Sequence[Material],
                  textures: Sequence[Texture]) -> None:
-        self.ctx = ctx
+        # transition: callers pass a GLSession; a moderngl.Context from get_context is
+        # mapped to the (shared) session that owns it
+        self.session = as_session(session)
+        self.renderer = self.session.renderer
         self.materials = materials
         self.textures = textures
         self._tex: dict[int, moderngl.Texture] = {}
         self._fbo_size: tuple[int, int] | None = None
+        self._fbo = self._lum = self._owner = self._depth = None
+        self._mats: moderngl.Texture | None = None
+        self._released = False
         self.draw_calls = 0
+
+    @property
+    def ctx(self) -> moderngl.Context:
+        return self.session.ctx
 
     def _texture(self, index: int) -> moderngl.Texture:
         tex = self._tex.get(index)
@@ -69,8 +85,14 @@ class GLBaker:
             self._tex[index] = tex
         return tex
 
+    def _release_targets(self) -> None:
+        self.session.release_objects(self._fbo, self._lum, self._owner, self._depth)
+        self._fbo = self._lum = self._owner = self._depth = None
+        self._fbo_size = None
+
     def _framebuffer(self, size: tuple[int, int]) -> moderngl.Framebuffer:
         if self._fbo_size != size:
+            self._release_targets()
             self._lum = self.ctx.texture(size, 4, dtype="f4")
             self._owner = self.ctx.texture(size, 1, dtype="i4")
             self._depth = self.ctx.depth_texture(size)
@@ -78,12 +100,34 @@ class GLBaker:
             self._fbo_size = size
         return self._fbo
 
+    def release(self) -> None:
+        """Free the textures, framebuffer and material table (idempotent). Baking with a
+        released baker raises GLSessionReleasedError."""
+        if self._released:
+            return
+        self._released = True
+        self.session.release_objects(self._fbo, self._lum, self._owner, self._depth,
+                                     *self._tex.values(), self._mats)
+        self._tex.clear()
+        self._mats = None
+        self._fbo = self._lum = self._owner = self._depth = None
+
+    def __enter__(self) -> GLBaker:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+    def __call__(self, index: int, size: tuple[int, int], faces: FaceData,
+                 first_face: int = 0) -> BakedPage:
+        return self.bake_page(index, size, faces, first_face)
+
     def variant(self, mat: Material) -> dict[str, object]:
         return {f: True for f in mat.features()}
 
     def _material_table(self) -> moderngl.Texture:
         """2 x M RGBA32F: (color.rgb, kd) and (self_luminance.rgb, ktd) per material."""
-        if getattr(self, "_mats", None) is None:
+        if self._mats is None:
             rows = np.array([[*m.color, m.kd, *m.self_luminance, m.ktd]
                              for m in self.materials], np.float32).reshape(-1, 2, 4)
             self._mats = self.ctx.texture((2, len(self.materials)), 4, rows.tobytes(),
@@ -99,7 +143,9 @@ class GLBaker:
         and texture, see :func:`draw_groups`); faces should be sorted by it
         (the layout does), so that a page takes one draw per variant and texture.
         """
-        ctx = self.ctx
+        if self._released:
+            raise GLSessionReleasedError("this GLBaker was released")
+        ctx = self.session.make_current()
         fbo = self._framebuffer(size)
         fbo.use()
         fbo.viewport = (0, 0, *size)
@@ -118,7 +164,7 @@ class GLBaker:
         for lo, hi in zip(starts, ends):
             mat = self.materials[int(faces.material[lo])]
             defs = self.variant(mat)
-            prog = program(ctx, "bake.vert", "bake.frag", "bake.geom", defs)
+            prog = self.session.program("bake.vert", "bake.frag", "bake.geom", defs)
             n = hi - lo
             cols = [faces.xy[lo:hi], faces.e_front[lo:hi]]
             names = ["in_xy", "in_ep"]

@@ -7,23 +7,29 @@ from __future__ import annotations
 import moderngl
 import numpy as np
 
-from .programs import program
+from .session import GLSession, GLSessionReleasedError, as_session
 
 
 class GLColour:
     """Holds the program, its uniforms and the float framebuffers across pages.
 
+    session: the :class:`~gpubake.gl.session.GLSession` to draw with.
     defines: {"TONEMAP_REINHARD": True} etc. (from colour.shader_setup) or
     {"FALSECOLOR": True[, "FALSECOLOR_SMOOTH": True]}; uniforms: name -> value;
     lut: optional (N,) float32 table bound as a N x 1 R32F texture to ``tm_ward_lut``.
+    The program is the session's (cached, shared with other GLColours of the same
+    defines), so the uniforms are written before each page. :meth:`release` frees the
+    textures, framebuffer and vertex array.
     """
 
-    def __init__(self, ctx: moderngl.Context, defines: dict[str, object],
+    def __init__(self, session: GLSession | moderngl.Context, defines: dict[str, object],
                  uniforms: dict[str, object], lut: np.ndarray | None = None,
                  output: str = "float") -> None:
         """output: "float" (display colour), "dither" (8-bit, ordered dither as
         gpubake.post.dither_to_uint8) or "round" (8-bit, nearest: false colours)."""
-        self.ctx = ctx
+        # transition: callers pass a GLSession; a moderngl.Context from get_context is
+        # mapped to the (shared) session that owns it
+        self.session = as_session(session)
         self.output = output
         defines = dict(defines)
         if output in ("dither", "round"):
@@ -34,27 +40,48 @@ class GLColour:
             defines["DITHER"] = True
             uniforms = {**uniforms, "u_bayer": tuple(
                 float((v + 0.5) / 64.0) for v in BAYER8.reshape(-1))}
-        self.prog = program(ctx, "fullscreen.vert", "colour.frag", None, defines)
+        ctx = self.session.make_current()
+        self.prog = self.session.program("fullscreen.vert", "colour.frag", None, defines)
+        self._uniforms: list[tuple[str, object]] = []
         for name, value in uniforms.items():
             if name not in self.prog:
                 continue  # optimised away (e.g. an unused band array tail)
             u = self.prog[name]
             if isinstance(value, tuple) and value and isinstance(value[0], tuple):
-                u.write(np.asarray(value, np.float32).tobytes())
+                value = np.asarray(value, np.float32).tobytes()
             elif isinstance(value, tuple) and getattr(u, "array_length", 1) > 1:
-                u.write(np.asarray(value, np.float32).tobytes())
-            else:
-                u.value = value
+                value = np.asarray(value, np.float32).tobytes()
+            self._uniforms.append((name, value))
+        self._write_uniforms()  # errors (a wrong value type) show here, not per page
         self.lut = None
         if lut is not None:
             self.lut = ctx.texture((int(lut.size), 1), 1, np.asarray(lut, np.float32).tobytes(),
                                    dtype="f4")
             self.lut.filter = (moderngl.NEAREST, moderngl.NEAREST)
         self.vao = ctx.vertex_array(self.prog, [])
+        self.src = self.dst = self.fbo = None
         self._size: tuple[int, int] | None = None
+        self._released = False
+
+    @property
+    def ctx(self) -> moderngl.Context:
+        return self.session.ctx
+
+    def _write_uniforms(self) -> None:
+        for name, value in self._uniforms:
+            if isinstance(value, bytes):
+                self.prog[name].write(value)
+            else:
+                self.prog[name].value = value
+
+    def _release_targets(self) -> None:
+        self.session.release_objects(self.fbo, self.src, self.dst)
+        self.src = self.dst = self.fbo = None
+        self._size = None
 
     def _targets(self, size: tuple[int, int]) -> None:
         if self._size != size:
+            self._release_targets()
             self.src = self.ctx.texture(size, 3, dtype="f4")
             self.src.filter = (moderngl.NEAREST, moderngl.NEAREST)
             self.dst = self.ctx.texture(size, 4, dtype="f4" if self.output == "float" else "f1")
@@ -64,8 +91,12 @@ class GLColour:
     def apply(self, lum: np.ndarray) -> np.ndarray:
         """(H, W, 3) float32 L -> (H, W, 3) display colour: float32 sRGB-encoded [0, 1]
         (output "float") or uint8 (outputs "dither" and "round")."""
+        if self._released:
+            raise GLSessionReleasedError("this GLColour was released")
+        ctx = self.session.make_current()
         h, w = lum.shape[:2]
         self._targets((w, h))
+        self._write_uniforms()
         self.src.write(np.ascontiguousarray(lum, np.float32))
         self.src.use(0)
         if "u_lum" in self.prog:
@@ -75,10 +106,26 @@ class GLColour:
             self.prog["tm_ward_lut"].value = 1
         self.fbo.use()
         self.fbo.viewport = (0, 0, w, h)
-        self.ctx.disable(moderngl.DEPTH_TEST)
+        ctx.disable(moderngl.DEPTH_TEST)
         self.vao.render(moderngl.TRIANGLES, vertices=3)
         if self.output == "float":
             out = np.frombuffer(self.dst.read(), np.float32).reshape(h, w, 4)
         else:
             out = np.frombuffer(self.dst.read(), np.uint8).reshape(h, w, 4)
         return np.ascontiguousarray(out[:, :, :3])
+
+    def release(self) -> None:
+        """Free the textures, framebuffer and vertex array (idempotent; the program is
+        the session's). Applying a released GLColour raises GLSessionReleasedError."""
+        if self._released:
+            return
+        self._released = True
+        self.session.release_objects(self.fbo, self.src, self.dst, self.vao, self.lut)
+        self.vao = self.lut = None
+        self.src = self.dst = self.fbo = None
+
+    def __enter__(self) -> GLColour:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()

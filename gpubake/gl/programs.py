@@ -1,14 +1,15 @@
-"""GLSL programs compiled from the shader files shipped in the package,
-cached by (context, shader names, defines)."""
+"""GLSL sources of the shader files shipped in the package.
+
+Programs are compiled and cached per context by
+:meth:`gpubake.gl.session.GLSession.program`, which calls :func:`_with_defines`
+through this module (bench/bench_error.py patches it).
+"""
 
 from __future__ import annotations
 
 import re
 from importlib import resources
 
-import moderngl
-
-_CACHE: dict[tuple, moderngl.Program] = {}
 _INCLUDE = re.compile(r'^\s*#include\s+"([^"]+)"\s*$', re.M)
 
 
@@ -19,26 +20,8 @@ def shader_source(name: str) -> str:
 
 
 def _with_defines(src: str, defines: dict[str, object]) -> str:
+    """``#version 450 core``, one ``#define`` per entry (sorted; ``True`` defines the
+    bare name), ``#line 1``, then ``src``."""
     head = "#version 450 core\n" + "".join(
         f"#define {k} {'' if v is True else v}\n" for k, v in sorted(defines.items()))
     return head + "#line 1\n" + src
-
-
-def program(ctx: moderngl.Context, vertex: str, fragment: str, geometry: str | None = None,
-            defines: dict[str, object] | None = None) -> moderngl.Program:
-    """Compile (once) and return the program for these files and defines."""
-    defines = dict(defines or {})
-    key = (id(ctx), vertex, geometry, fragment, tuple(sorted(defines.items())))
-    prog = _CACHE.get(key)
-    if prog is None:
-        prog = ctx.program(
-            vertex_shader=_with_defines(shader_source(vertex), defines),
-            geometry_shader=_with_defines(shader_source(geometry), defines) if geometry else None,
-            fragment_shader=_with_defines(shader_source(fragment), defines),
-        )
-        _CACHE[key] = prog
-    return prog
-
-
-def cache_size() -> int:
-    return len(_CACHE)
