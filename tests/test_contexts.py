@@ -65,7 +65,7 @@ def test_no_context_is_a_clear_error(monkeypatch):
     monkeypatch.setattr(context, "_osmesa", fail)
     monkeypatch.delenv("GPUBAKE_GL_BACKEND", raising=False)
     for make in (lambda: GLSession("auto", device=12345),
-                 lambda: context.get_context("auto", device=12345)):
+                 lambda: context.shared_session("auto", device=12345)):
         with pytest.raises(GLUnavailableError) as ei:
             make()
         msg = str(ei.value)

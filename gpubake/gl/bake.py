@@ -57,8 +57,7 @@ class GLBaker:
 
     def __init__(self, session: GLSession | moderngl.Context, materials: Sequence[Material],
                  textures: Sequence[Texture]) -> None:
-        # transition: callers pass a GLSession; a moderngl.Context from get_context is
-        # mapped to the (shared) session that owns it
+        # a moderngl.Context made by a GLSession maps to that session; others are refused
         self.session = as_session(session)
         self.renderer = self.session.renderer
         self.materials = materials

@@ -27,8 +27,7 @@ class GLColour:
                  output: str = "float") -> None:
         """output: "float" (display colour), "dither" (8-bit, ordered dither as
         gpubake.post.dither_to_uint8) or "round" (8-bit, nearest: false colours)."""
-        # transition: callers pass a GLSession; a moderngl.Context from get_context is
-        # mapped to the (shared) session that owns it
+        # a moderngl.Context made by a GLSession maps to that session; others are refused
         self.session = as_session(session)
         self.output = output
         defines = dict(defines)

@@ -5,8 +5,8 @@ EGL first (surfaceless / device platform: llvmpipe, or a GPU when EGL finds
 one), OSMesa through ctypes as a fallback. Every context is OpenGL 4.5 core.
 
 The public home of the session API is :mod:`gpubake.gl.session` (it re-exports
-:class:`GLSession`, :func:`shared_session`, :func:`release_shared`); it is defined here
-so that the transitional :func:`get_context` needs no import cycle.
+:class:`GLSession`, :func:`shared_session`, :func:`release_shared`); it is defined here,
+beside the one code that creates contexts.
 
 GLSession rules (tested in tests/test_contexts.py):
 
@@ -207,7 +207,7 @@ class GLSession:
         self._ctx: moderngl.Context | None = ctx
         self.backend = used
         ctx.gc_mode = "context_gc"
-        ctx._gpubake_session = weakref.ref(self)  # transition: see as_session
+        ctx._gpubake_session = weakref.ref(self)  # see as_session
         self._became_current()
         self.renderer = renderer_string(ctx)
         # framebuffer 0, bound before a bound framebuffer is released: moderngl re-binds
@@ -395,8 +395,7 @@ def _forget_shared(session: GLSession) -> None:
 
 def as_session(obj: GLSession | moderngl.Context) -> GLSession:
     """``obj`` if it is a GLSession; for a moderngl.Context, the live session that owns
-    it (transition: callers pass a GLSession; contexts come from get_context, i.e.
-    from the shared sessions)."""
+    it (a context made by a session knows it; any other is refused)."""
     if isinstance(obj, GLSession):
         return obj
     if obj is None:
@@ -410,13 +409,3 @@ def as_session(obj: GLSession | moderngl.Context) -> GLSession:
     if session.released:
         raise GLSessionReleasedError("the GLSession of this context was released")
     return session
-
-
-def get_context(backend: str = "auto", device: int | None = None) -> moderngl.Context:
-    """The context of the process-wide shared session (:func:`shared_session`), made
-    current on this thread.
-
-    transition: callers pass a GLSession (``GLSession(backend, device)``, or
-    ``shared_session(backend, device)`` in long-lived workers) instead.
-    """
-    return shared_session(backend, device).make_current()

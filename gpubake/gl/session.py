@@ -10,8 +10,7 @@ Long-lived processes (service workers, Dask workers) keep one per backend and
 device: :func:`shared_session`, released by :func:`release_shared`.
 
 The rules (current context, threads, garbage collection, release) are in
-:mod:`gpubake.gl.context`, where these are defined (with the context creation, so
-that the transitional ``context.get_context`` needs no import cycle).
+:mod:`gpubake.gl.context`, where these are defined, beside the context creation.
 """
 
 from __future__ import annotations
