@@ -43,11 +43,11 @@ def test_egl_and_osmesa_bake_the_same_bytes(tmp_path):
         r = subprocess.run([sys.executable, "-m", "gpubake.cli", "bake", str(scene), "-o",
                             str(out), "--gl", backend, "--texel-size", "0.02", "-q"],
                            capture_output=True, text=True, timeout=300)
-        if backend == "osmesa" and r.returncode == 6:
+        if backend == "osmesa" and r.returncode == 6 and not gl_required():
             pytest.skip(f"OSMesa unavailable (apt-get install libosmesa6): {r.stderr}")
-        assert r.returncode == 0, r.stderr
+        assert r.returncode == 0, r.stderr  # in CI, a missing OSMesa fails (exit 6)
         rep = json.loads((out / "report.json").read_text())
-        assert "llvmpipe" in rep["renderer"] or rep["renderer"]
+        assert rep["renderer"], rep  # the renderer the bake ran on is named
         outs[backend] = out
     for f in ("atlas_000.png", "q.wrl"):
         assert (outs["egl"] / f).read_bytes() == (outs["osmesa"] / f).read_bytes()
