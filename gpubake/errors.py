@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import math
+from typing import Any
+
+import numpy as np
+
 
 class GpubakeError(Exception):
     """Base class; ``exit_code`` is what the CLI exits with."""
@@ -69,3 +74,24 @@ EXIT_CODES = {
     8: "the output could not be written (no space left on the device, permission denied)",
     130: "interrupted (Ctrl-C); the previous output is left as it was",
 }
+
+
+def plain(value: Any) -> str:
+    """A number as a message shows it: ``nan``, ``-5``, ``1e+20``, ``0.1`` (never
+    NumPy's ``np.float64(...)`` repr); float32 values print with float32's digits."""
+    if isinstance(value, (bool, np.bool_)):
+        return str(bool(value))
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    try:
+        f = float(value)
+    except (TypeError, ValueError):
+        return repr(value)
+    if not math.isfinite(f):
+        return str(f)
+    single = float(np.float32(f)) == f
+    for digits in range(6, 18):
+        s = f"{f:.{digits}g}"
+        if float(s) == f or (single and np.float32(float(s)) == np.float32(f)):
+            return s
+    return repr(f)

@@ -23,7 +23,7 @@ from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
 from .colour import DEFAULT_OPERATOR, OPERATORS, Y_WEIGHTS, default_params
-from .errors import OptionError
+from .errors import OptionError, plain
 from .exchange.export import FORMATS
 from .exchange.images import PNG_COMPRESSION
 from .falsecolor import PALETTES
@@ -273,27 +273,20 @@ _FALSE = {"0", "false", "no", "off"}
 
 
 def _plain(value: Any) -> str:
-    """A value as a user wrote it (no NumPy or Python reprs of numbers)."""
+    """A value as a user wrote it: numbers by :func:`gpubake.errors.plain` (no NumPy or
+    Python reprs), strings quoted and cut, booleans and null as in JSON."""
     if isinstance(value, str):
         return repr(value) if len(value) <= 60 else repr(value[:57] + "...")
     if isinstance(value, bool) or value is None:
         return str(value).lower() if value is not None else "null"
-    if isinstance(value, int):
-        text = str(value)
-        return text if len(text) <= 30 else f"an integer of {len(text)} digits"
-    if isinstance(value, float):
-        v = float(value)
-        if not math.isfinite(v):
-            return str(v)
-        if v.is_integer() and abs(v) < 1e6:
-            return str(int(v))
-        return f"{v:g}" if abs(v) >= 1e6 else repr(v)
+    if isinstance(value, int) and len(str(value)) > 30:
+        return f"an integer of {len(str(value))} digits"
     try:
-        f = float(value)
-        return _plain(int(f)) if f.is_integer() and abs(f) < 1e15 else _plain(f)
+        float(value)
     except (TypeError, ValueError, OverflowError):
         text = str(value)
         return text if len(text) <= 60 else text[:57] + "..."
+    return plain(value)
 
 
 def _number(spec: Spec, value: Any, label: str) -> float:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import base64
 import json
-import math
 import os
 import re
 import struct
@@ -19,8 +18,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 from urllib.parse import unquote, unquote_to_bytes
-
-import numpy as np
 
 from ..errors import SceneFileError, SceneReferenceError
 
@@ -78,27 +75,6 @@ def not_gltf_message(path: Path, data: bytes) -> str:
 def folder_message(path: Path) -> str:
     return (f"{path} is a folder; `gpubake bake` takes one .glb/.gltf file (use "
             "`gpubake batch FOLDER -o OUTROOT` for a folder of scenes)")
-
-
-def plain(value: Any) -> str:
-    """A number as a message shows it: ``nan``, ``-5``, ``1e+20``, ``0.1`` (never
-    NumPy's ``np.float64(...)`` repr); float32 values print with float32's digits."""
-    if isinstance(value, (bool, np.bool_)):
-        return str(bool(value))
-    if isinstance(value, (int, np.integer)):
-        return str(int(value))
-    try:
-        f = float(value)
-    except (TypeError, ValueError):
-        return repr(value)
-    if not math.isfinite(f):
-        return str(f)
-    single = float(np.float32(f)) == f
-    for digits in range(6, 18):
-        s = f"{f:.{digits}g}"
-        if float(s) == f or (single and np.float32(float(s)) == np.float32(f)):
-            return s
-    return repr(f)
 
 
 def decode_data_uri(uri: str) -> bytes:

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import SceneDataError, SceneFileError, SceneReferenceError
+from ..errors import SceneDataError, SceneFileError, SceneReferenceError, plain
 from ..stages import (
     CLAMP_TO_EDGE,
     MIRRORED_REPEAT,
@@ -27,7 +27,7 @@ from ..stages import (
     Scene,
     Texture,
 )
-from .container import Container, count_paths, plain, read_container, scene_roots
+from .container import Container, count_paths, read_container, scene_roots
 from .images import decode_image
 
 _COMPONENT = {
