@@ -40,21 +40,14 @@ from typing import Any, Protocol, TextIO
 from . import __version__
 from .errors import GpubakeError, OptionError
 from .exchange.preflight import preflight
-from .options import RUNTIME, SPEC, BakeOptions, build_options
+from .options import OUTPUT_OPTIONS, BakeOptions, build_options
 from .outdir import check_target, read_complete_report, sweep, write_json_atomic
 from .stages import ProgressFn
 
 SCENE_SUFFIXES = (".glb", ".gltf")
-#: names a manifest row may set (runtime options are the command line's)
-ROW_OPTIONS = tuple(n for n in SPEC if n not in RUNTIME)
 
 
 # ---------------------------------------------------------------- options and hashes
-def options_for_hash(opts: BakeOptions) -> dict:
-    """The output-relevant options (what the input hash covers)."""
-    return opts.output_dict()
-
-
 def _sha256_file(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
@@ -76,7 +69,7 @@ def input_hash(scene: str | os.PathLike, opts: BakeOptions) -> tuple[str, list[d
         items.append({"file": f"false_color:{Path(table).name}",
                       "sha256": _sha256_file(Path(table)), "bytes": Path(table).stat().st_size})
     h = hashlib.sha256()
-    h.update(json.dumps({"gpubake": __version__, "options": options_for_hash(opts),
+    h.update(json.dumps({"gpubake": __version__, "options": opts.output_dict(),
                          "inputs": [[i["file"], i["sha256"]] for i in items],
                          "problems": pf.problems}, sort_keys=True, default=str).encode())
     return h.hexdigest(), items
@@ -279,7 +272,7 @@ def plan(entries: list[BatchEntry], base_opts: BakeOptions, force: bool,
         item: dict[str, Any] = {"entry": e, "scene": str(e.scene), "output": str(e.output)}
         try:
             sweep(e.output)
-            opts = build_options(e.overrides, base=base_opts, allow=ROW_OPTIONS)
+            opts = build_options(e.overrides, base=base_opts, allow=OUTPUT_OPTIONS)
             item["opts"] = opts
             key, files = input_hash(e.scene, opts)
             item["input_hash"], item["input_files"] = key, files
@@ -365,7 +358,7 @@ def run_batch(entries: list[BatchEntry], base_opts: BakeOptions, *, force: bool 
     rows: list[dict | None] = [None] * len(items)
     doc = {"gpubake_version": __version__, "started": t0, "finished": None,
            "executor": executor.name, "force": force,
-           "options": options_for_hash(base_opts), "scenes": rows, "counts": {}}
+           "options": base_opts.output_dict(), "scenes": rows, "counts": {}}
 
     def record(i: int, row: dict) -> None:
         rows[i] = row
@@ -408,4 +401,4 @@ def _result_row(item: dict, result: dict) -> dict:
 
 
 __all__ = ["BatchEntry", "Executor", "LocalExecutor", "input_hash", "load_jobs",
-           "options_for_hash", "plan", "run_batch", "summary_table"]
+           "plan", "run_batch", "summary_table"]

@@ -154,6 +154,11 @@ SPEC = {s.name: s for s in SPECS}
 ALIASES = {"formats": "format", "page_memory_mb": "page_memory", "gl_backend": "gl",
            "no_texture_density": "texture_density", "no_collision": "collision"}
 RUNTIME = tuple(s.name for s in SPECS if s.runtime)
+#: names a batch manifest row or a service job may set (the runtime options -- GL
+#: context, device, page memory, quiet -- belong to whoever runs the bake)
+OUTPUT_OPTIONS = tuple(s.name for s in SPECS if not s.runtime)
+# BakeOptions fields whose name differs from the flat option name
+_FIELD = {"format": "formats", "page_memory": "page_memory_mb", "gl": "gl_backend"}
 
 
 @dataclass(frozen=True)
@@ -230,8 +235,8 @@ class BakeOptions:
     def output_dict(self) -> dict:
         """The options that change the output (what a batch's input hash covers)."""
         d = self.to_dict()
-        for k in ("quiet", "gl_backend", "device", "page_memory_mb"):
-            d.pop(k, None)
+        for k in RUNTIME:
+            d.pop(_FIELD.get(k, k), None)
         for k in ("workers", "xatlas_timeout_s"):
             d["layout"].pop(k, None)
         return d
@@ -257,8 +262,7 @@ def _get(opts: BakeOptions, name: str) -> Any:
         return opts.minimise.max_error
     if name in TONEMAP_PARAMS:
         return opts.tonemap_params.get(name, SPEC[name].default)
-    return getattr(opts, {"format": "formats", "page_memory": "page_memory_mb",
-                          "gl": "gl_backend"}.get(name, name))
+    return getattr(opts, _FIELD.get(name, name))
 
 
 # ---------------------------------------------------------------- values
@@ -559,5 +563,5 @@ def false_color_table(opts: BakeOptions):
                                       opts.fc_smooth)
 
 
-__all__ = ["BakeOptions", "GENERATED", "RUNTIME", "SPECS", "Spec", "build_options",
-           "false_color_table"]
+__all__ = ["BakeOptions", "GENERATED", "OUTPUT_OPTIONS", "RUNTIME", "SPECS", "Spec",
+           "build_options", "false_color_table"]

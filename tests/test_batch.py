@@ -12,11 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gpubake.batch import ROW_OPTIONS, input_hash, load_jobs
+from gpubake.batch import input_hash, load_jobs
 from gpubake.cli import main
 from gpubake.errors import OptionError, SceneReferenceError
 from gpubake.exchange.preflight import preflight
-from gpubake.options import BakeOptions, build_options
+from gpubake.options import OUTPUT_OPTIONS, BakeOptions, build_options
 from gpubake.outdir import read_complete_report
 from gpubake.synth import MaterialSpec, MeshSpec, SceneSpec, TextureSpec, quad_grid, write_scene
 
@@ -189,7 +189,7 @@ def test_options_from_manifests_are_typed_and_checked():
                 {"format": "obj"}, {"texel_size": -1}, {"texel_size": "nan"},
                 {"gl_backend": "egl"}, {"quiet": True}, {"tonemap": "nope"}, {"x": 1}):
         with pytest.raises(OptionError):
-            build_options(bad, allow=ROW_OPTIONS)
+            build_options(bad, allow=OUTPUT_OPTIONS)
 
 
 def test_input_hash_covers_files_options_and_tables(tmp_path):

@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import GpubakeError, OptionError
-from ..options import RUNTIME, SPEC, build_options
+from ..options import OUTPUT_OPTIONS, build_options
 
 MIN_TOKEN_LENGTH = 16
 
@@ -120,19 +120,16 @@ def is_loopback(host: str) -> bool:
         return False
 
 
-#: options a job may set (the runtime ones -- GL context, device, page memory -- are the
-#: service's)
-JOB_OPTIONS = tuple(n for n in SPEC if n not in RUNTIME)
 
 
 def job_options(cfg: ServiceConfig, overrides: dict | None):
     """BakeOptions of a job: the defaults, the service's, the job's (validated by the one
     options layer, :func:`gpubake.options.build_options`); limits checked."""
     base = build_options({"gl": cfg.gl_backend, "device": cfg.device, "quiet": True})
-    base = build_options(cfg.defaults, base=base, allow=JOB_OPTIONS)
+    base = build_options(cfg.defaults, base=base, allow=OUTPUT_OPTIONS)
     if base.layout.atlas_size > cfg.max_atlas_size:  # the default page fits the limit
         base = build_options({"atlas_size": cfg.max_atlas_size}, base=base)
-    opts = build_options(overrides or {}, base=base, allow=JOB_OPTIONS)
+    opts = build_options(overrides or {}, base=base, allow=OUTPUT_OPTIONS)
     if getattr(opts, "false_color", None) not in (None, "generated"):
         raise LimitError("false_color: tables from files are not accepted here; use "
                          "\"generated\" with fc_max, fc_steps, fc_log, fc_palette")
