@@ -11,7 +11,8 @@ Rules (README, "Output folder"):
 * A bake writes into ``.NAME.partial-PID`` beside the output and swaps it into place
   when complete (one atomic step where the kernel can exchange two folders); a
   failure or Ctrl-C removes it and leaves the previous output as it was.
-  Leftovers of dead processes are swept whenever an output is checked.
+  Leftovers of dead processes are swept when a staging folder is made (and by
+  ``batch`` for every scene, skipped ones too).
 * Single files (``batch.json``, a service's zip, exporters' files) are written under
   a temporary name in the same folder and renamed: :func:`atomic_file`.
 * An OS error while writing (no space left, permission denied, read-only file
@@ -234,7 +235,6 @@ def check_target(outdir: str | os.PathLike, *, overwrite: bool = False,
         if os.path.ismount(target):
             raise OptionError(f"{flag} {shown}: is a mount point; gpubake replaces its output "
                               "folder as a whole, so give a folder inside it")
-        sweep(target)
         foreign = foreign_entries(target)
         if foreign and not overwrite:
             more = f" and {len(foreign) - 1} more" if len(foreign) > 1 else ""
