@@ -10,7 +10,6 @@ interrupted bake leaves the previous output (or none).
 from __future__ import annotations
 
 import os
-import re
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -64,37 +63,6 @@ class Progress:
             self._start.pop(stage, None)
             self._last = now
         self.stream.flush()
-
-
-def warning_lines(warnings: list[str]) -> list[str]:
-    """report.json's warnings as one line per kind with a count (for stderr)."""
-    kinds: dict[str, list] = {}
-    for w in warnings:
-        m = re.match(r"\.\.\. and (\d+) more charts capped", w)
-        if m:
-            kinds.setdefault("capped", [0, None])[0] += int(m.group(1))
-            continue
-        if "density capped" in w:
-            key = "capped"
-        elif "box projection used" in w:
-            key = "xatlas"
-        elif w.startswith("skipped") or "skipped" in w.split(":")[0]:
-            key = "skipped"
-        else:
-            key = w
-        entry = kinds.setdefault(key, [0, None])
-        entry[0] += 1
-        entry[1] = entry[1] or w
-    text = {"capped": "chart(s) larger than a page: density capped",
-            "xatlas": "mesh(es) xatlas could not unwrap: box projection used",
-            "skipped": "primitive(s) skipped"}
-    out = []
-    for key, (n, first) in kinds.items():
-        if key in text:
-            out.append(f"{n} {text[key]} (first: {first})")
-        else:
-            out.append(key if n == 1 else f"{key} (x{n})")
-    return out
 
 
 # ---------------------------------------------------------------- bake

@@ -5,6 +5,7 @@ warnings on stderr."""
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from pathlib import Path
 
@@ -70,10 +71,39 @@ def print_summary(report: dict, out: Path) -> None:
 
 def print_warnings(report: dict, stream=None) -> None:
     """report.json's warnings, one line per kind with a count, on stderr."""
-    from ..pipeline import warning_lines
-
     stream = stream or sys.stderr
     warnings = [*((report.get("layout") or {}).get("warnings") or []),
                 *((report.get("input") or {}).get("skipped_primitives") or [])]
     for line in warning_lines(warnings):
         stream.write(f"gpubake: warning: {line} (all in report.json)\n")
+
+
+def warning_lines(warnings: list[str]) -> list[str]:
+    """report.json's warnings as one line per kind with a count (for stderr)."""
+    kinds: dict[str, list] = {}
+    for w in warnings:
+        m = re.match(r"\.\.\. and (\d+) more charts capped", w)
+        if m:
+            kinds.setdefault("capped", [0, None])[0] += int(m.group(1))
+            continue
+        if "density capped" in w:
+            key = "capped"
+        elif "box projection used" in w:
+            key = "xatlas"
+        elif w.startswith("skipped") or "skipped" in w.split(":")[0]:
+            key = "skipped"
+        else:
+            key = w
+        entry = kinds.setdefault(key, [0, None])
+        entry[0] += 1
+        entry[1] = entry[1] or w
+    text = {"capped": "chart(s) larger than a page: density capped",
+            "xatlas": "mesh(es) xatlas could not unwrap: box projection used",
+            "skipped": "primitive(s) skipped"}
+    out = []
+    for key, (n, first) in kinds.items():
+        if key in text:
+            out.append(f"{n} {text[key]} (first: {first})")
+        else:
+            out.append(key if n == 1 else f"{key} (x{n})")
+    return out
