@@ -43,11 +43,15 @@ _OWN_EXTRA = ("report.json", "legend.png", "index.html")
 
 
 # ---------------------------------------------------------------- errors
+#: errno values that mean "the output cannot be written here" (exit 8)
+WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EPERM, errno.EROFS})
+
+
 def write_error(exc: OSError, path: str | os.PathLike | None = None) -> OutputWriteError:
     """The user-facing error of an OS error while writing ``path``."""
     where = exc.filename if exc.filename else path
     where = f" writing {where}" if where else ""
-    if exc.errno == errno.ENOSPC or exc.errno == errno.EDQUOT:
+    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
         what = "no space left on the device"
     elif exc.errno in (errno.EACCES, errno.EPERM):
         what = "permission denied"
@@ -330,7 +334,8 @@ def staged(outdir: str | os.PathLike) -> Iterator[Path]:
         raise
 
 
-__all__ = ["REPORT", "atomic_file", "atomic_path", "check_target", "commit_dir", "foreign_entries",
+__all__ = ["REPORT", "WRITE_ERRNOS", "atomic_file", "atomic_path", "check_target", "commit_dir",
+           "foreign_entries",
            "json_bytes", "read_complete_report", "read_report", "report_files",
            "resolve_target", "stage_dir", "staged", "sweep", "write_bytes_atomic",
            "write_error", "write_json_atomic", "writing"]

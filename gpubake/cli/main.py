@@ -9,7 +9,6 @@ stderr and an exit code (README, "Exit codes"): no traceback reaches a user unle
 from __future__ import annotations
 
 import argparse
-import errno
 import os
 import sys
 import traceback
@@ -49,6 +48,16 @@ def _say(text: str) -> None:
         pass
 
 
+def _stdout_gone() -> int:
+    """The reader went away (``gpubake info scene.glb | head``): quietly, like other
+    tools; stdout goes to /dev/null so that the interpreter's last flush is silent."""
+    try:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+    return 141
+
+
 def run(a: argparse.Namespace) -> int:
     """Run a parsed command; every failure becomes a message and an exit code."""
     try:
@@ -60,19 +69,12 @@ def run(a: argparse.Namespace) -> int:
         _say("gpubake: interrupted; the output folder is as it was before this command")
         return 130
     except BrokenPipeError:
-        # the reader went away (`gpubake info scene.glb | head`): quietly, like other tools
-        try:
-            devnull = os.open(os.devnull, os.O_WRONLY)
-            os.dup2(devnull, sys.stdout.fileno())
-        except (OSError, ValueError):
-            pass
-        return 141
+        return _stdout_gone()
     except OSError as exc:
-        if exc.errno in (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM):
-            from ..outdir import write_error
+        from ..outdir import WRITE_ERRNOS, write_error
 
-            err = write_error(exc)
-            _say(f"gpubake: error: {err}")
+        if exc.errno in WRITE_ERRNOS:
+            _say(f"gpubake: error: {write_error(exc)}")
             return OutputWriteError.exit_code
         if _debug():
             traceback.print_exc()
@@ -102,11 +104,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         sys.stdout.flush()
     except BrokenPipeError:
-        try:
-            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        except (OSError, ValueError):
-            pass
-        return 141
+        return _stdout_gone()
     except (OSError, ValueError):
         pass
     return code
