@@ -132,7 +132,7 @@ SPECS: tuple[Spec, ...] = (
     Spec("hdr", "bool", False, "also write atlas_NNN.exr (linear L, float32 RGB + coverage "
          "alpha)"),
     Spec("png", "str", "fast", "atlas PNG encoding: fast (zlib 1, up filter; default) or "
-         "small (zlib 6, adaptive filters: ~17 %% smaller, ~7x slower to write)",
+         "small (zlib 6, adaptive filters: ~17 % smaller, ~7x slower to write)",
          choices=tuple(PNG_COMPRESSION)),
     Spec("gzip", "bool", False, "write .wrz (gzipped VRML) instead of .wrl"),
     Spec("collision", "bool", True, "wrap VRML shapes in Collision { collide FALSE } "

@@ -33,17 +33,16 @@ def add_bake_options(p: argparse.ArgumentParser) -> None:
     for s in SPECS:
         target = groups.get(s.group, p)
         flags = [s.flag] if s.cli != "-q" else ["-q", "--quiet"]
+        help_ = s.help.replace("%", "%%")  # argparse formats help with %
         if s.kind == "bool":
             target.add_argument(*flags, dest=s.name, action="store_const",
-                                const=not s.negate, default=argparse.SUPPRESS, help=s.help)
+                                const=not s.negate, default=argparse.SUPPRESS, help=help_)
         else:
             default = s.default if not isinstance(s.default, tuple) else ",".join(s.default)
-            help_ = s.help if "default" in s.help or default is None else (
-                f"{s.help} (default {default})")
+            if "default" not in s.help and default is not None:
+                help_ = f"{help_} (default {default})"
             target.add_argument(*flags, dest=s.name, default=argparse.SUPPRESS,
-                                metavar=s.metavar or s.name.upper(),
-                                choices=None, help=help_.replace("%", "%%").replace(
-                                    "%%%%", "%%"))
+                                metavar=s.metavar or s.name.upper(), help=help_)
 
 
 def given_options(a: argparse.Namespace) -> dict:
