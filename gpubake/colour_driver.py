@@ -35,10 +35,9 @@ class Colourer:
         if opts.backend == "gl":
             from .gl.colour import GLColour
 
-            ctx = gl
             if table is None:
                 setup = colour.shader_setup(opts.tonemap, stats, self.params)
-                self.gl = GLColour(ctx, {setup.define: True}, setup.uniforms, setup.lut,
+                self.gl = GLColour(gl, {setup.define: True}, setup.uniforms, setup.lut,
                                    output="dither")
             else:
                 defs: dict[str, object] = {"FALSECOLOR": True}
@@ -46,7 +45,7 @@ class Colourer:
                     defs["FALSECOLOR_SMOOTH"] = True
                 u = dict(falsecolor.shader_setup(table))
                 u["u_y_weights"] = colour.y_weights(opts.primaries)
-                self.gl = GLColour(ctx, defs, u,
+                self.gl = GLColour(gl, defs, u,
                                    output="float" if opts.fc_contours else "round")
 
     def __call__(self, lum: np.ndarray, covered: np.ndarray) -> np.ndarray:

@@ -149,6 +149,7 @@ def bake(scene_path: str | os.PathLike, outdir: str | os.PathLike,
     timings: dict[str, float] = {}
     t_all = time.perf_counter()
     table_file = [opts.false_color] if opts.false_color not in (None, GENERATED) else []
+    # refused before any work; once loaded, the files the scene references are known too
     target = check_target(outdir, overwrite=overwrite, protect=[scene_path, *table_file])
 
     t = time.perf_counter()
