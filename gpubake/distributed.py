@@ -72,6 +72,11 @@ def _session(gl_backend: str, device: int | None):
     return shared_session(gl_backend, device)
 
 
+def _session_for(opts):
+    """The worker's GL session for ``opts`` (None for the reference backend)."""
+    return _session(opts.gl_backend, opts.device) if opts.backend != "reference" else None
+
+
 def _worker_renderer(gl_backend: str, device: int | None) -> str:
     def probe():
         try:
@@ -102,7 +107,7 @@ def _page_task(shading: _SceneShading, index: int, size: tuple[int, int], faces,
 
         bake = _BAKERS.get(shading.token)
         if bake is None:
-            gl = _session(opts.gl_backend, opts.device) if opts.backend != "reference" else None
+            gl = _session_for(opts)
             bake, _ = make_baker(SimpleNamespace(materials=shading.materials,
                                                  textures=shading.textures), opts, gl)
             while len(_BAKERS) >= _MAX_BAKERS:
@@ -153,7 +158,7 @@ def _scene_task(payload: dict) -> dict:
         opts = payload["opts"]
 
         def work():
-            gl = _session(opts.gl_backend, opts.device) if opts.backend != "reference" else None
+            gl = _session_for(opts)
             with _allow_children():
                 return bake(src / _safe_rel(payload["scene"]), out, opts, gl=gl,
                             extra_report=payload.get("extra_report"))
