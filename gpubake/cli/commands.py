@@ -206,12 +206,32 @@ def register_serve(sub) -> None:
                    help="largest scene in triangles (default 5,000,000)")
     p.add_argument("--max-pages", type=int, default=64,
                    help="most atlas pages a job may produce (default 64)")
-    p.add_argument("--max-atlas-size", type=int, default=8192,
-                   help="largest atlas_size a job may ask for (default 8192)")
+    p.add_argument("--max-atlas-size", type=int, default=4096,
+                   help="largest atlas_size a job may ask for (default 4096)")
+    p.add_argument("--allow-reference", action="store_true",
+                   help="accept jobs asking for the float64 NumPy reference backend (one "
+                        "such job can hold a core for an hour; refused by default)")
     p.add_argument("--max-texture-mpix", type=float, default=67.2,
                    help="largest texture in megapixels, from its header (default 67.2: 8192^2)")
     p.add_argument("--job-timeout", type=float, default=3600.0,
                    help="seconds a job may run before it is killed (default 3600)")
+    p.add_argument("--keep-results", type=float, default=7.0, metavar="DAYS",
+                   help="finished jobs (results, inputs, records) are removed this many days "
+                        "after they finish (default 7)")
+    p.add_argument("--max-storage", type=float, default=20.0, metavar="GB",
+                   help="most disk the jobs folder may use; beyond it the oldest finished "
+                        "jobs are removed first (default 20 GB)")
+    p.add_argument("--min-free-mb", type=float, default=512.0,
+                   help="submissions get 507 and /health reads degraded when the data "
+                        "folder's disk has less free space than this (default 512 MB)")
+    p.add_argument("--header-timeout", type=float, default=10.0, metavar="S",
+                   help="seconds a client may take to send a request's headers (default 10)")
+    p.add_argument("--body-timeout", type=float, default=30.0, metavar="S",
+                   help="longest pause while a request body is read (default 30 s)")
+    p.add_argument("--max-client-connections", type=int, default=32, metavar="N",
+                   help="open connections per client address (default 32)")
+    p.add_argument("--max-connections", type=int, default=1024, metavar="N",
+                   help="open connections in all (default 1024)")
     p.add_argument("--gl", dest="gl_backend", choices=["auto", "egl", "osmesa"],
                    default="auto", help="workers' OpenGL context (default auto)")
     p.add_argument("--device", type=int, default=None, help="EGL device index for workers")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ipaddress
+import math
 import os
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -29,7 +30,8 @@ class ServiceConfig:
     max_upload_bytes: int = 256 << 20
     max_triangles: int = 5_000_000
     max_pages: int = 64
-    max_atlas_size: int = 8192
+    max_atlas_size: int = 4096
+    allow_reference: bool = False  # the float64 NumPy backend (slow) only when allowed
     max_texture_pixels: int = 8192 * 8192  # largest PNG/JPEG/HDR texture (header checked)
     max_node_instances: int = 1_000_000  # scene-graph nodes the loader would visit
     job_timeout_s: float = 3600.0
@@ -38,6 +40,13 @@ class ServiceConfig:
     gl_backend: str = "auto"
     device: int | None = None
     poll_s: float = 0.2  # how often idle workers look for a job
+    keep_results_s: float = 7 * 86400.0  # finished jobs removed this long after finishing
+    max_storage_bytes: int = 20 << 30  # jobs folder; oldest finished jobs removed beyond
+    min_free_bytes: int = 512 << 20  # below: submit 507, /health degraded
+    header_timeout_s: float = 10.0  # a request's headers must arrive within this
+    body_timeout_s: float = 30.0  # longest pause between body chunks
+    max_client_connections: int = 32  # open connections per client address
+    max_connections: int = 1024  # open connections in all
     defaults: dict[str, Any] = field(default_factory=dict)  # service-wide option overrides
 
     @property
@@ -63,9 +72,13 @@ class ServiceConfig:
         if a.workers < 1:
             raise OptionError(f"--workers must be >= 1, got {a.workers}")
         for name in ("max_upload_mb", "max_triangles", "max_pages", "max_atlas_size",
-                     "max_texture_mpix", "job_timeout"):
-            if not getattr(a, name) > 0:
-                raise OptionError(f"--{name.replace('_', '-')} must be > 0")
+                     "max_texture_mpix", "job_timeout", "keep_results", "max_storage",
+                     "header_timeout", "body_timeout", "max_client_connections",
+                     "max_connections"):
+            if not 0 < getattr(a, name) < math.inf:  # NaN fails too
+                raise OptionError(f"--{name.replace('_', '-')} must be > 0 and finite")
+        if not 0 <= a.min_free_mb < math.inf:
+            raise OptionError("--min-free-mb must be >= 0 and finite")
         root = None
         if a.input_root:
             root = Path(a.input_root).resolve()
@@ -76,7 +89,14 @@ class ServiceConfig:
                    max_triangles=a.max_triangles, max_pages=a.max_pages,
                    max_atlas_size=a.max_atlas_size, job_timeout_s=a.job_timeout,
                    max_texture_pixels=int(a.max_texture_mpix * 1e6),
-                   gl_backend=a.gl_backend, device=a.device)
+                   gl_backend=a.gl_backend, device=a.device,
+                   allow_reference=a.allow_reference,
+                   keep_results_s=a.keep_results * 86400.0,
+                   max_storage_bytes=int(a.max_storage * (1 << 30)),
+                   min_free_bytes=int(a.min_free_mb * (1 << 20)),
+                   header_timeout_s=a.header_timeout, body_timeout_s=a.body_timeout,
+                   max_client_connections=a.max_client_connections,
+                   max_connections=a.max_connections)
 
     def to_dict(self) -> dict:
         d = dict(self.__dict__)
