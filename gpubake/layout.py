@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import LayoutError
+from .procs import die_with_parent
 from .stages import FaceData, Layout, Scene, draw_groups
 
 
@@ -189,8 +190,10 @@ def _run_pools(jobs, opts, warnings, names, ctx, workers):
     pending = [i for i in range(len(jobs)) if jobs[i][0].shape[0] > 0]
     attempt_single = False
     while pending:
+        # helpers die with this process, even when it is SIGKILLed mid-unwrap
         pool = cf.ProcessPoolExecutor(max_workers=1 if attempt_single else workers,
-                                      mp_context=ctx)
+                                      mp_context=ctx, initializer=die_with_parent,
+                                      initargs=(os.getpid(),))
         batch = pending[:1] if attempt_single else pending
         futs = {pool.submit(_xatlas_job, jobs[i]): i for i in batch}
         failed = []

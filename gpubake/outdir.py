@@ -74,12 +74,33 @@ def writing(path: str | os.PathLike | None = None) -> Iterator[None]:
 
 
 # ---------------------------------------------------------------- single files
+def current_umask() -> int:
+    """The process umask, read without changing it where Linux shows it (/proc), else by
+    the set-and-restore of ``os.umask``."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    old = os.umask(0o022)
+    os.umask(old)
+    return old
+
+
 @contextlib.contextmanager
-def atomic_path(path: str | os.PathLike, *, mode: int = 0o644) -> Iterator[str]:
+def atomic_path(path: str | os.PathLike, *, mode: int | None = None) -> Iterator[str]:
     """A temporary path beside ``path`` (same extension: writers that choose the format by
     it, such as OpenImageIO, still work) that is renamed to ``path`` when the block
     succeeds and removed otherwise. The one atomic writer: every file gpubake writes
-    where a user looks goes through it."""
+    where a user looks goes through it.
+
+    mode: the file's permissions; None (default) is what ``open()`` would give,
+    0o666 less the process umask (0644 under the usual 022, 0600 under the service's 077).
+    """
+    if mode is None:
+        mode = 0o666 & ~current_umask()
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
     root, ext = os.path.splitext(os.path.basename(path))
@@ -99,7 +120,7 @@ def atomic_path(path: str | os.PathLike, *, mode: int = 0o644) -> Iterator[str]:
 
 
 @contextlib.contextmanager
-def atomic_file(path: str | os.PathLike, *, gzip: bool = False, mode: int = 0o644
+def atomic_file(path: str | os.PathLike, *, gzip: bool = False, mode: int | None = None
                 ) -> Iterator[IO[bytes]]:
     """Binary file object writing ``path`` through :func:`atomic_path`.
 
@@ -114,7 +135,7 @@ def atomic_file(path: str | os.PathLike, *, gzip: bool = False, mode: int = 0o64
             yield raw
 
 
-def write_bytes_atomic(path: str | os.PathLike, data: bytes, mode: int = 0o644) -> None:
+def write_bytes_atomic(path: str | os.PathLike, data: bytes, mode: int | None = None) -> None:
     with atomic_file(path, mode=mode) as f:
         f.write(data)
 
@@ -124,7 +145,7 @@ def json_bytes(doc: Any) -> bytes:
     return json.dumps(_finite(doc), indent=2, default=_json_default, allow_nan=False).encode()
 
 
-def write_json_atomic(path: str | os.PathLike, doc: Any, mode: int = 0o644) -> None:
+def write_json_atomic(path: str | os.PathLike, doc: Any, mode: int | None = None) -> None:
     write_bytes_atomic(path, json_bytes(doc), mode=mode)
 
 

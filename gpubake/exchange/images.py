@@ -2,14 +2,42 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import tempfile
+from collections.abc import Iterator
 
 import numpy as np
 
 from ..post import srgb_decode
 
 MAX_TEXTURE_PIXELS = 16384 * 16384  # decoded as float32 RGB: 3 GiB
+
+
+@contextlib.contextmanager
+def image_file(data: bytes, ext: str = "") -> Iterator[str]:
+    """A name OpenImageIO can open holding ``data``: an anonymous in-memory file (Linux
+    ``memfd``, ``/proc/self/fd/N``; the Python binding has no IOProxy), so that no copy
+    of an input's texture is ever left on disk by a process killed while decoding.
+    Elsewhere a temporary file in :func:`tempfile.gettempdir` (the service points it
+    into the job's folder)."""
+    if hasattr(os, "memfd_create"):
+        fd = os.memfd_create("gpubake-image", os.MFD_CLOEXEC)
+        try:
+            view = memoryview(data)
+            while view:
+                view = view[os.write(fd, view):]
+            yield f"/proc/self/fd/{fd}"
+        finally:
+            os.close(fd)
+        return
+    fd, tmp = tempfile.mkstemp(suffix=ext or ".img")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        yield tmp
+    finally:
+        os.unlink(tmp)
 
 
 def decode_image(data: bytes, ext: str) -> np.ndarray:
@@ -22,10 +50,7 @@ def decode_image(data: bytes, ext: str) -> np.ndarray:
     """
     import OpenImageIO as oiio
 
-    fd, tmp = tempfile.mkstemp(suffix=ext or ".img")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
+    with image_file(data, ext) as tmp:
         inp = oiio.ImageInput.open(tmp)
         if inp is None:
             raise ValueError(oiio.geterror() or "unknown image format")
@@ -41,8 +66,6 @@ def decode_image(data: bytes, ext: str) -> np.ndarray:
             cs = spec.get_string_attribute("oiio:ColorSpace", "").lower()
         finally:
             inp.close()
-    finally:
-        os.unlink(tmp)
     px = np.asarray(px, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
     if spec.nchannels >= 3:
         rgb = px[:, :, :3]
@@ -210,17 +233,12 @@ def image_size(source: bytes | str | os.PathLike) -> tuple[int, int] | None:
     if isinstance(source, (bytes, bytearray, memoryview)):
         data = bytes(source)
         dims = None
-        if data and hasattr(os, "memfd_create"):
-            fd = os.memfd_create("gpubake-image", os.MFD_CLOEXEC)
+        if data:
             try:
-                view = memoryview(data)
-                while view:
-                    view = view[os.write(fd, view):]
-                dims = _oiio_dims(f"/proc/self/fd/{fd}")
+                with image_file(data) as name:
+                    dims = _oiio_dims(name)
             except OSError:
                 dims = None
-            finally:
-                os.close(fd)
         return dims or _header_dims(data[:_HEAD])
     path = os.fspath(source)
     dims = _oiio_dims(path)

@@ -156,4 +156,8 @@ def job_options(cfg: ServiceConfig, overrides: dict | None):
     if opts.layout.atlas_size > cfg.max_atlas_size:
         raise LimitError(f"atlas_size {opts.layout.atlas_size} is over this service's limit "
                          f"of {cfg.max_atlas_size}")
+    if opts.backend == "reference" and not cfg.allow_reference:
+        raise LimitError("backend \"reference\": this service does not run the float64 "
+                         "reference backend (one job can hold a core for an hour); its "
+                         "operator can allow it with --allow-reference")
     return opts

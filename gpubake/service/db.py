@@ -39,7 +39,10 @@ CREATE TABLE IF NOT EXISTS jobs (
     exit_code  INTEGER,
     attempts   INTEGER NOT NULL DEFAULT 0,
     worker_pid INTEGER,
-    result     TEXT
+    result     TEXT,
+    bytes      INTEGER NOT NULL DEFAULT 0,
+    idem_key   TEXT,
+    request    TEXT
 );
 CREATE INDEX IF NOT EXISTS jobs_by_state ON jobs(state, n);
 CREATE TABLE IF NOT EXISTS workers (
@@ -53,6 +56,14 @@ CREATE TABLE IF NOT EXISTS workers (
 );
 """
 
+# columns added after the first release, with their declarations (ALTER TABLE)
+_ADDED = (("bytes", "INTEGER NOT NULL DEFAULT 0"), ("idem_key", "TEXT"), ("request", "TEXT"))
+_INDEXES = """
+CREATE UNIQUE INDEX IF NOT EXISTS jobs_by_key ON jobs(idem_key) WHERE idem_key IS NOT NULL;
+CREATE INDEX IF NOT EXISTS jobs_by_finished ON jobs(finished) WHERE finished IS NOT NULL;
+"""
+FINISHED = ("done", "failed", "cancelled")
+
 
 class JobStore:
     """Thread-safe access (one connection per thread) to the jobs database."""
@@ -63,6 +74,11 @@ class JobStore:
         Path(self.path).parent.mkdir(parents=True, exist_ok=True)
         con = self._con()
         con.executescript(_SCHEMA)
+        have = {r[1] for r in con.execute("PRAGMA table_info(jobs)")}
+        for col, decl in _ADDED:  # databases of earlier versions
+            if col not in have:
+                con.execute(f"ALTER TABLE jobs ADD COLUMN {col} {decl}")
+        con.executescript(_INDEXES)
 
     def _con(self) -> sqlite3.Connection:
         con = getattr(self._local, "con", None)
@@ -86,12 +102,42 @@ class JobStore:
 
     # ------------------------------------------------------------ jobs
     def create(self, job_id: str, scene: str, scene_path: str, source: str,
-               options: dict, timeout_s: float) -> dict:
+               options: dict, timeout_s: float, *, nbytes: int = 0,
+               idem_key: str | None = None, request: str | None = None) -> dict:
+        """A queued job. ``idem_key`` already used: :class:`sqlite3.IntegrityError`."""
         self._con().execute(
             "INSERT INTO jobs (id, state, scene, scene_path, source, options, timeout_s, "
-            "created) VALUES (?, 'queued', ?, ?, ?, ?, ?, ?)",
-            (job_id, scene, scene_path, source, json.dumps(options), timeout_s, time.time()))
+            "created, bytes, idem_key, request) VALUES (?, 'queued', ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            (job_id, scene, scene_path, source, json.dumps(options), timeout_s, time.time(),
+             int(nbytes), idem_key, request))
         return self.get(job_id)
+
+    def by_key(self, idem_key: str) -> dict | None:
+        row = self._con().execute("SELECT * FROM jobs WHERE idem_key = ?",
+                                  (idem_key,)).fetchone()
+        return dict(row) if row else None
+
+    def ids(self) -> set[str]:
+        return {r[0] for r in self._con().execute("SELECT id FROM jobs")}
+
+    def add_bytes(self, job_id: str, nbytes: int) -> None:
+        self._con().execute("UPDATE jobs SET bytes = bytes + ? WHERE id = ?",
+                            (int(nbytes), job_id))
+
+    def storage_bytes(self) -> int:
+        return int(self._con().execute("SELECT COALESCE(SUM(bytes), 0) FROM jobs").fetchone()[0])
+
+    def finished_before(self, cutoff: float) -> list[str]:
+        """Finished jobs (done, failed, cancelled) that finished before ``cutoff``."""
+        return [r[0] for r in self._con().execute(
+            "SELECT id FROM jobs WHERE finished IS NOT NULL AND finished < ? AND state IN "
+            "('done', 'failed', 'cancelled') ORDER BY finished", (cutoff,))]
+
+    def oldest_finished(self, limit: int = 100) -> list[tuple[str, int]]:
+        """(id, bytes) of finished jobs, the oldest first."""
+        return [(r[0], int(r[1])) for r in self._con().execute(
+            "SELECT id, bytes FROM jobs WHERE finished IS NOT NULL AND state IN "
+            "('done', 'failed', 'cancelled') ORDER BY finished LIMIT ?", (limit,))]
 
     def get(self, job_id: str) -> dict | None:
         row = self._con().execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone()
@@ -196,10 +242,12 @@ class JobStore:
         return cur.rowcount == 1
 
     def recover(self) -> int:
-        """At start-up: jobs a stopped service left running are queued again."""
+        """At start-up: jobs a stopped (or killed) service left running are queued again;
+        the service's end is not the job's failure, so that attempt is not counted."""
         cur = self._con().execute(
-            "UPDATE jobs SET state = 'queued', worker_pid = NULL, stage = NULL, progress = 0, "
-            "started = NULL, deadline = NULL WHERE state = 'running'")
+            "UPDATE jobs SET state = 'queued', attempts = MAX(attempts - 1, 0), "
+            "worker_pid = NULL, stage = NULL, progress = 0, started = NULL, deadline = NULL "
+            "WHERE state = 'running'")
         self._con().execute("DELETE FROM workers")
         return cur.rowcount
 

@@ -14,21 +14,25 @@ and at every progress step.
 
 from __future__ import annotations
 
-import ctypes
+import contextlib
+import errno
 import json
 import logging
 import multiprocessing as mp
 import os
 import shutil
 import signal
+import sqlite3
 import sys
+import tempfile
 import threading
 import time
 import traceback
 import zipfile
 from pathlib import Path, PurePosixPath
 
-from ..errors import GpubakeError
+from ..errors import GpubakeError, OutputWriteError
+from ..procs import die_with_parent
 from .config import LimitError, ServiceConfig, job_options
 from .db import JobStore
 
@@ -41,17 +45,6 @@ _STORED = (".png", ".exr", ".glb", ".wrz", ".jpg", ".zip")
 
 class _Cancelled(BaseException):
     """The job stopped being ``running`` (cancelled, timed out): abandon the bake."""
-
-
-def _die_with_parent(parent_pid: int) -> None:
-    if sys.platform.startswith("linux"):
-        try:
-            libc = ctypes.CDLL(None, use_errno=True)
-            libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
-        except (OSError, AttributeError):
-            pass
-    if os.getppid() != parent_pid:
-        os._exit(0)
 
 
 def resolve_scene(cfg: ServiceConfig, job: dict) -> Path:
@@ -179,13 +172,62 @@ class _Progress:
         self.set(stage, start + span * done / max(total, 1), force=done >= total)
 
 
+DISK_FULL = ("the service ran out of disk space while baking this job; submit it again "
+             "once its operator has freed space in the data folder")
+
+
+def _disk_full(exc: BaseException) -> bool:
+    if isinstance(exc, OSError) and exc.errno == errno.ENOSPC:
+        return True
+    if isinstance(exc, OutputWriteError) and "no space left" in str(exc).lower():
+        return True
+    return isinstance(exc, sqlite3.OperationalError) and "full" in str(exc)
+
+
+@contextlib.contextmanager
+def job_tempdir(job_dir: Path):
+    """Temporary files of a job (any library's, through :mod:`tempfile`) inside the job's
+    folder, not the system's /tmp: a worker killed mid-job leaves nothing behind that
+    the job's removal does not remove."""
+    tmp = job_dir / "tmp"
+    shutil.rmtree(tmp, ignore_errors=True)  # a killed attempt's
+    tmp.mkdir(parents=True, exist_ok=True)
+    saved = tempfile.tempdir
+    tempfile.tempdir = str(tmp)
+    try:
+        yield tmp
+    finally:
+        tempfile.tempdir = saved
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _record_failure(cfg: ServiceConfig, store: JobStore, job: dict, out: Path,
+                    message: str, exit_code: int) -> str:
+    # the partial output goes first: on a full disk that is what frees room for the record
+    shutil.rmtree(out, ignore_errors=True)
+    for attempt in range(3):
+        try:
+            store.finish(job["id"], "failed", error=message, exit_code=exit_code)
+            return "failed"
+        except sqlite3.OperationalError as exc:
+            log.error("job %s: could not record its failure (%s)", job["id"], exc)
+            time.sleep(0.5 * (attempt + 1))
+    return "running"  # the supervisor's timeout ends it
+
+
 def run_job(cfg: ServiceConfig, store: JobStore, job: dict, parent_pid: int) -> str:
     """Bake one claimed job; returns its final state."""
-    from ..pipeline import bake
-
     job_dir = cfg.job_dir(job["id"])
     job_dir.mkdir(parents=True, exist_ok=True)
     clean_partials(job_dir)
+    with job_tempdir(job_dir):
+        return _run_job(cfg, store, job, parent_pid, job_dir)
+
+
+def _run_job(cfg: ServiceConfig, store: JobStore, job: dict, parent_pid: int,
+             job_dir: Path) -> str:
+    from ..pipeline import bake
+
     out = job_dir / "out"
     progress = _Progress(store, job["id"], parent_pid)
     t0 = time.perf_counter()
@@ -206,6 +248,7 @@ def run_job(cfg: ServiceConfig, store: JobStore, job: dict, parent_pid: int) -> 
                   "zip_bytes": (job_dir / "result.zip").stat().st_size,
                   "wall_s": time.perf_counter() - t0}
         if store.finish(job["id"], "done", result=result):
+            store.add_bytes(job["id"], result["zip_bytes"])
             shutil.rmtree(out, ignore_errors=True)
             return "done"
         (job_dir / "result.zip").unlink(missing_ok=True)  # cancelled meanwhile
@@ -214,15 +257,17 @@ def run_job(cfg: ServiceConfig, store: JobStore, job: dict, parent_pid: int) -> 
     except _Cancelled:
         shutil.rmtree(out, ignore_errors=True)
         return store.get(job["id"])["state"]
-    except GpubakeError as exc:
-        store.finish(job["id"], "failed", error=clean_message(cfg, job, str(exc)),
-                     exit_code=exc.exit_code)
-        return "failed"
     except Exception as exc:  # noqa: BLE001 - recorded, the worker goes on
+        (job_dir / "result.zip").unlink(missing_ok=True)
+        if _disk_full(exc):
+            log.error("job %s: disk full: %s", job["id"], exc)
+            return _record_failure(cfg, store, job, out, DISK_FULL, OutputWriteError.exit_code)
+        if isinstance(exc, GpubakeError):
+            return _record_failure(cfg, store, job, out, clean_message(cfg, job, str(exc)),
+                                   exc.exit_code)
         log.error("job %s: %s", job["id"], traceback.format_exc())
-        store.finish(job["id"], "failed", exit_code=1, error=clean_message(
-            cfg, job, f"internal error: {type(exc).__name__}: {exc}"))
-        return "failed"
+        return _record_failure(cfg, store, job, out, clean_message(
+            cfg, job, f"internal error: {type(exc).__name__}: {exc}"), 1)
 
 
 def apply_lp_num_threads(environ, suggested: int | None) -> None:
@@ -237,7 +282,7 @@ def worker_main(cfg_dict: dict, slot: int, parent_pid: int) -> None:
     from ..memory import tune_process_memory
 
     tune_process_memory()
-    _die_with_parent(parent_pid)
+    die_with_parent(parent_pid)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the service stops its workers itself
     cfg = ServiceConfig.from_dict(cfg_dict)
     apply_lp_num_threads(os.environ, cfg_dict.get("_lp_num_threads"))
