@@ -41,7 +41,7 @@ FAST = {"atlas_size": 256, "texel_size": 0.05}
 # ~1-3 s on llvmpipe: the float64 reference backend over a 3,200-triangle grid
 SLOW = {"backend": "reference", "atlas_size": 1024, "texel_size": 0.0012}
 LIMITS = ["--max-upload-mb", "0.25", "--max-triangles", "5000", "--max-pages", "3",
-          "--max-atlas-size", "1024", "--job-timeout", "60"]
+          "--max-atlas-size", "1024", "--job-timeout", "60", "--allow-reference"]
 
 
 # ---------------------------------------------------------------- scenes
@@ -626,7 +626,8 @@ def test_restart_with_queued_and_running_jobs(tmp_path, root, gl_ctx):
         assert r.returncode == 2 and "another gpubake serve" in r.stderr
         jobs = [api.wait(i, timeout=60) for i in ids]
         assert [j["state"] for j in jobs] == ["done"] * 4, jobs
-        assert jobs[0]["attempts"] == 2  # resumed after the kill
+        # the service's death is not the job's: the attempt it cut short is not counted
+        assert jobs[0]["attempts"] == 1
         assert api.call("GET", f"/jobs/{first['id']}/result")[1] == zip_before
         status, listing = api.call("GET", "/jobs")
         assert len(listing["jobs"]) == 5 and listing["counts"]["done"] == 5

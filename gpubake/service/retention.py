@@ -4,7 +4,7 @@
   finish: the database row first, then the job's folder (inputs and result).
 * The jobs folder holds at most ``max_storage_bytes`` (each job's inputs and result as
   counted in its row): beyond it the oldest finished jobs go first. Queued and running
-  jobs are never removed.
+  jobs are never removed, nor the newest finished one (until its retention time).
 * At start-up, job folders without a row (a service killed while a submission was
   being written) are removed; so is what a removed row left behind.
 
@@ -71,13 +71,14 @@ def expire(cfg: ServiceConfig, store: JobStore, now: float | None = None) -> lis
 
 
 def trim(cfg: ServiceConfig, store: JobStore) -> list[str]:
-    """Remove the oldest finished jobs while storage is over the limit; their ids."""
+    """Remove the oldest finished jobs while storage is over the limit; their ids. The
+    newest finished job is kept (its result is what a client is about to download)."""
     gone: list[str] = []
     used = store.storage_bytes()
     while used > cfg.max_storage_bytes:
-        batch = store.oldest_finished(100)
+        batch = store.oldest_finished(101)[:-1] or []
         if not batch:
-            break  # only active jobs left: nothing may go
+            break  # only active jobs and the newest finished one left: nothing may go
         for job_id, nbytes in batch:
             if used <= cfg.max_storage_bytes:
                 break
