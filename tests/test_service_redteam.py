@@ -32,6 +32,7 @@ pytest.importorskip("fastapi")
 pytest.importorskip("uvicorn")
 pytest.importorskip("multipart")
 
+from gpubake.synth import glb_bytes  # noqa: E402
 from tests.test_service import (  # noqa: E402
     FAST,
     HOST,
@@ -45,8 +46,6 @@ from tests.test_service import (  # noqa: E402
     multipart,
     scene_doc,
 )
-
-from gpubake.synth import glb_bytes  # noqa: E402
 
 pytestmark = pytest.mark.gl
 
