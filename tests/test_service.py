@@ -541,15 +541,18 @@ def test_cancel_queued_and_running(server):
 
 
 def test_concurrent_load(server, record_property):
-    """A bounded load: 16 jobs from 4 client threads onto 2 workers."""
+    """A bounded load: 30 jobs from 6 client threads onto 2 workers; every result valid,
+    the service process's memory bounded."""
     srv, api = server
-    n_jobs, n_threads = 16, 4
+    n_jobs, n_threads = 30, 6
     peak = [0]
+    peak_server = [0]
     stop = threading.Event()
 
     def sample():
         while not stop.is_set():
             peak[0] = max(peak[0], sum(rss_bytes(p) for p in srv.pids()))
+            peak_server[0] = max(peak_server[0], rss_bytes(srv.proc.pid))
             time.sleep(0.05)
 
     sampler = threading.Thread(target=sample, daemon=True)
@@ -582,15 +585,23 @@ def test_concurrent_load(server, record_property):
     stop.set()
     sampler.join(2)
     assert len(jobs) == n_jobs and all(j["state"] == "done" for j in jobs), jobs
+    for j in jobs:  # every result a valid zip of the outputs its job lists
+        status, data = api.call("GET", j["links"]["result"])
+        assert status == 200
+        with zipfile.ZipFile(io.BytesIO(data)) as z:
+            assert z.testzip() is None and sorted(z.namelist()) == sorted(j["result"]["files"])
+            assert json.loads(z.read("report.json"))["atlases"]["count"] == j["result"]["pages"]
     bake_s = [j["result"]["wall_s"] for j in jobs]
     stats = {"jobs": n_jobs, "workers": 2, "wall_s": round(wall, 2),
              "submit_s": round(t_submit, 2), "throughput_jobs_per_s": round(n_jobs / wall, 2),
              "job_wall_s_median": round(float(np.median(bake_s)), 3),
-             "peak_rss_mb_service_and_workers": round(peak[0] / 2**20, 1)}
+             "peak_rss_mb_service_and_workers": round(peak[0] / 2**20, 1),
+             "peak_rss_mb_service": round(peak_server[0] / 2**20, 1)}
     print("load:", json.dumps(stats))
     for k, v in stats.items():
         record_property(k, v)
     assert peak[0] < 3 * 2**30
+    assert peak_server[0] < 400 * 2**20  # the API process holds no scene and no page
 
 
 # ---------------------------------------------------------------- restart

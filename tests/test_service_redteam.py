@@ -33,6 +33,8 @@ pytest.importorskip("uvicorn")
 pytest.importorskip("multipart")
 
 from gpubake.synth import glb_bytes  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
 from tests.test_service import (  # noqa: E402
     FAST,
     HOST,
@@ -151,20 +153,21 @@ def test_f3_token_checked_before_the_body(served):
 
 # ---------------------------------------------------------------- F5
 _UNWRAP = """
-import sys, numpy as np
+import numpy as np
 from gpubake.layout import LayoutOptions, _run_xatlas
-n = 500
-g = np.linspace(0.0, 10.0, n + 1)
-x, y = np.meshgrid(g, g)
-z = np.sin(x) * np.cos(y)
-p = np.stack([x, y, z], -1)
-a, b, c, d = p[:-1, :-1], p[1:, :-1], p[1:, 1:], p[:-1, 1:]
-tri = np.concatenate([np.stack([a, b, c], 2).reshape(-1, 3, 3),
-                      np.stack([a, c, d], 2).reshape(-1, 3, 3)])
-jobs = [(tri[k::2], 50.0) for k in range(2)]
-print("start", flush=True)
-_run_xatlas(jobs, LayoutOptions(xatlas_timeout_s=600, workers=2), [], ["a", "b"])
-print("done", flush=True)
+
+if __name__ == "__main__":  # the spawned helpers import this file too
+    n = 600  # ~1M triangles in two objects: ~9 s of xatlas on 2 cores
+    g = np.linspace(0.0, 10.0, n + 1)
+    x, y = np.meshgrid(g, g)
+    p = np.stack([x, y, np.sin(3 * x) * np.cos(2 * y)], -1)
+    a, b, c, d = p[:-1, :-1], p[1:, :-1], p[1:, 1:], p[:-1, 1:]
+    tri = np.concatenate([np.stack([a, b, c], 2).reshape(-1, 3, 3),
+                          np.stack([a, c, d], 2).reshape(-1, 3, 3)])
+    print("start", flush=True)
+    _run_xatlas([(tri[k::2], 50.0) for k in range(2)],
+                LayoutOptions(xatlas_timeout_s=600, workers=2), [], ["a", "b"])
+    print("done", flush=True)
 """
 
 
@@ -189,18 +192,18 @@ def test_f5_xatlas_helpers_die_with_a_killed_parent(tmp_path):
     script = tmp_path / "unwrap.py"
     script.write_text(_UNWRAP)
     proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True,
-                            cwd=tmp_path)
+                            cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    helpers: list[int] = []
     try:
         assert proc.stdout.readline().strip() == "start"
         t = time.monotonic()
-        helpers: list[int] = []
         while time.monotonic() - t < 60:  # both helpers (and the resource tracker) up
             helpers = _descendants(proc.pid)
             if len(helpers) >= 3 and proc.poll() is None:
                 break
             time.sleep(0.05)
         assert len(helpers) >= 3, helpers
-        time.sleep(1.0)  # inside xatlas now
+        time.sleep(1.5)  # inside xatlas now
         assert proc.poll() is None, "the unwrap finished before the kill: use a larger mesh"
         helpers = _descendants(proc.pid)
         proc.kill()
@@ -213,7 +216,7 @@ def test_f5_xatlas_helpers_die_with_a_killed_parent(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
-        for p in _descendants(proc.pid):
+        for p in {*helpers, *_descendants(proc.pid)}:  # orphans are no descendants any more
             try:
                 os.kill(p, signal.SIGKILL)
             except OSError:

@@ -785,6 +785,9 @@ def serve(cfg: ServiceConfig, host: str = "127.0.0.1", port: int = 8000,
         from .guard import BodyTimeout, ConnectionGuard
     except ImportError:
         raise OptionError("gpubake serve needs: pip install 'gpubake[service]'") from None
+    # uploads and results are the clients' data: everything the service (and its workers,
+    # which inherit the umask) creates is private to its user, 0600 files, 0700 folders
+    os.umask(0o077)
     lock = _DataLock(cfg.data_dir)
     logging.basicConfig(level=getattr(logging, log_level.upper(), logging.INFO),
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
