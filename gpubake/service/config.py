@@ -32,7 +32,7 @@ class ServiceConfig:
     max_pages: int = 64
     max_atlas_size: int = 4096
     allow_reference: bool = False  # the float64 NumPy backend (slow) only when allowed
-    max_texture_pixels: int = 8192 * 8192  # largest PNG/JPEG/HDR texture (header checked)
+    max_texture_pixels: int = 8192 * 8192  # largest texture, any format (header checked)
     max_node_instances: int = 1_000_000  # scene-graph nodes the loader would visit
     job_timeout_s: float = 3600.0
     max_active_jobs: int = 1000  # queued + running; more submissions get 429
