@@ -200,7 +200,13 @@ def table_from_dict(d: dict, source: str = "<table>") -> FalseColorTable:
             kw[key] = parse_color(d[key], f"{source}: '{key}': ")
     for key in ("quantity", "unit"):
         if key in d:
-            kw[key] = str(d[key])
+            kw[key] = str(d[key]).strip()
+    if "quantity" in kw:
+        kw["quantity"] = kw["quantity"].lower()
+        if kw["quantity"] not in QUANTITY_UNITS:
+            raise OptionError(f"{source}: 'quantity' is {kw['quantity']!r}; expected one of "
+                              f"{', '.join(QUANTITY_UNITS)}")
+        kw.setdefault("unit", QUANTITY_UNITS[kw["quantity"]])
     return FalseColorTable(bands=tuple(bands), source=source, **kw)
 
 
@@ -350,6 +356,30 @@ def generated_table(
         ramp=ramp,
         source=f"<generated {pal} {steps} steps>",
     )
+
+
+# --------------------------------------------------------------------------- quantity
+#: the quantities a table may map, with their default units
+QUANTITY_UNITS = {"luminance": "cd/m2", "illuminance": "lux"}
+
+
+def illuminance_scene(scene):
+    """The scene whose baked "luminance" is the illuminance of the side shown, in lux
+    (``--fc-quantity illuminance``, isolux maps as Radiance ``falsecolor -i``).
+
+    Every material becomes neutral -- colour 1, kd = pi, ktd 0, no self-luminance, no
+    texture -- so the method's rule L = color (kd E+ + ktd E-)/pi + color SelfLum gives
+    L = E of the side shown: E+ on a face, E- on the reversed copy of a two-sided face
+    (``double_sided`` is kept, so the layout makes the same sides). The texture plays no
+    part, so charts take the plain ``texel_size`` density. kd = pi in float32 scales E by
+    1 + 3e-8: far below the float32 interpolation's own rounding.
+    """
+    from dataclasses import replace
+
+    materials = tuple(replace(m, color=(1.0, 1.0, 1.0), kd=math.pi, ktd=0.0,
+                              self_luminance=(0.0, 0.0, 0.0), texture=None)
+                      for m in scene.materials)
+    return replace(scene, materials=materials)
 
 
 # --------------------------------------------------------------------------- mapping
@@ -602,7 +632,8 @@ def render_legend(
     white = (1.0, 1.0, 1.0)
     sc = max(1, min(width // 120, height // 200))
     line = 9 * sc
-    title = table.unit if table.log_decades is None else f"{table.unit} (log)"
+    title = f"{table.quantity}, {table.unit}"
+    title = title if table.log_decades is None else f"{title} (log)"
     top = line + 2 * sc + 6 * sc  # title line, then the 'over' swatch
     bottom = height - 6 * sc - 2 * sc
     bar_x0, bar_x1 = 2 * sc, 2 * sc + max(12, width // 6)

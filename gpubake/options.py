@@ -26,13 +26,14 @@ from .colour import DEFAULT_OPERATOR, OPERATORS, Y_WEIGHTS, default_params
 from .errors import OptionError, plain
 from .exchange.export import FORMATS
 from .exchange.images import PNG_COMPRESSION
-from .falsecolor import PALETTES
+from .falsecolor import PALETTES, QUANTITY_UNITS
 from .layout import LayoutOptions
 from .minimise import MinimiseOptions
 
 BACKENDS = ("gl", "reference")
 GL_BACKENDS = ("auto", "egl", "osmesa")
 GENERATED = "generated"  # false_color value of a scale made from fc_max, fc_steps...
+FC_QUANTITIES = tuple(QUANTITY_UNITS)  # what false colours can show
 # how messages name options while build_options assembles a BakeOptions ("cli": flags)
 _STYLE: contextvars.ContextVar[str] = contextvars.ContextVar("gpubake_option_style",
                                                              default="name")
@@ -116,8 +117,9 @@ SPECS: tuple[Spec, ...] = (
          choices=tuple(sorted(Y_WEIGHTS))),
     Spec("false_color", "str", None, "false colours of the luminance from a band table "
          "(.json or .csv, see README)", optional=True, metavar="TABLE", group="false"),
-    Spec("fc_max", "float", None, "generated scale: top of the scale in cd/m2 (like "
-         "Radiance falsecolor)", lo=0, lo_open=True, hi=1e15, optional=True, group="false"),
+    Spec("fc_max", "float", None, "generated scale: top of the scale in cd/m2, or lux with "
+         "--fc-quantity illuminance (like Radiance falsecolor -s)", lo=0, lo_open=True,
+         hi=1e15, optional=True, group="false"),
     Spec("fc_steps", "int", 8, "generated scale: bands (default 8)", lo=1, hi=256,
          group="false"),
     Spec("fc_log", "float", None, "generated scale: logarithmic over DECADES decades below "
@@ -129,6 +131,9 @@ SPECS: tuple[Spec, ...] = (
          group="false"),
     Spec("fc_contours", "bool", False, "draw band-edge contour lines (black, one texel wide "
          "per side)", group="false"),
+    Spec("fc_quantity", "str", "luminance", "what the false colours show: luminance "
+         "(cd/m2, default) or illuminance (lux, the side shown, no material: isolux maps "
+         "as Radiance falsecolor -i)", choices=FC_QUANTITIES, group="false"),
     Spec("hdr", "bool", False, "also write atlas_NNN.exr (linear L, float32 RGB + coverage "
          "alpha)"),
     Spec("png", "str", "fast", "atlas PNG encoding: fast (zlib 1, up filter; default) or "
@@ -186,6 +191,7 @@ class BakeOptions:
     fc_palette: str = "def"
     fc_smooth: bool = False
     fc_contours: bool = False
+    fc_quantity: str = "luminance"  # "luminance" (cd/m2) or "illuminance" (lux)
     hdr: bool = False
     png: str = "fast"  # atlas PNG encoding: "fast" or "small" (images.PNG_COMPRESSION)
     page_memory_mb: int = 2048  # float pages kept in memory between passes; beyond: disk
@@ -209,7 +215,8 @@ class BakeOptions:
             _check_value(SPEC[name], value, _label(SPEC[name], style))
         for name, value in (("backend", self.backend), ("gl", self.gl_backend),
                             ("tonemap", self.tonemap), ("primaries", self.primaries),
-                            ("fc_palette", self.fc_palette), ("png", self.png)):
+                            ("fc_palette", self.fc_palette), ("png", self.png),
+                            ("fc_quantity", self.fc_quantity)):
             _check_value(SPEC[name], value, _label(SPEC[name], style))
         for f in self.formats:
             if f not in FORMATS:
@@ -431,6 +438,9 @@ def _check_rules(o: BakeOptions, given: set[str], style: str = "name") -> None:
     if set_("fc_contours") and not fc:
         raise OptionError(f"{lab('fc_contours')} needs false colours ({lab('false_color')} "
                           f"or {lab('fc_max')})")
+    if set_("fc_quantity") and not fc:
+        raise OptionError(f"{lab('fc_quantity')} needs false colours ({lab('false_color')} "
+                          f"or {lab('fc_max')})")
     params = set(o.tonemap_params)
     unknown = sorted(params - set(TONEMAP_PARAMS))
     if unknown:
@@ -544,7 +554,8 @@ def _assemble(base: BakeOptions, flat: dict[str, Any], style: str) -> BakeOption
             exposure=flat["exposure"], tonemap_params=params, primaries=flat["primaries"],
             false_color=flat["false_color"], fc_max=flat["fc_max"], fc_steps=flat["fc_steps"],
             fc_log=flat["fc_log"], fc_palette=flat["fc_palette"], fc_smooth=flat["fc_smooth"],
-            fc_contours=flat["fc_contours"], hdr=flat["hdr"], png=flat["png"],
+            fc_contours=flat["fc_contours"], fc_quantity=flat["fc_quantity"],
+            hdr=flat["hdr"], png=flat["png"],
             page_memory_mb=flat["page_memory"], check=flat["check"], gzip=flat["gzip"],
             collision=flat["collision"], quiet=flat["quiet"])
     finally:
@@ -557,10 +568,17 @@ def false_color_table(opts: BakeOptions):
 
     if opts.false_color is None:
         return None
-    if opts.false_color != GENERATED:
-        return falsecolor.load_table(opts.false_color)
-    return falsecolor.generated_table(opts.fc_max, opts.fc_steps, opts.fc_log, opts.fc_palette,
-                                      opts.fc_smooth)
+    table = (falsecolor.load_table(opts.false_color) if opts.false_color != GENERATED else
+             falsecolor.generated_table(opts.fc_max, opts.fc_steps, opts.fc_log,
+                                        opts.fc_palette, opts.fc_smooth,
+                                        quantity=opts.fc_quantity,
+                                        unit=QUANTITY_UNITS[opts.fc_quantity]))
+    if table.quantity != opts.fc_quantity:
+        flag = "fc_quantity" if _STYLE.get() == "name" else "--fc-quantity"
+        raise OptionError(f"{opts.false_color}: the table's quantity is {table.quantity!r}, but "
+                          f"the bake maps {opts.fc_quantity} ({flag} {opts.fc_quantity}); "
+                          f"set {flag} {table.quantity} or change the table's \"quantity\"")
+    return table
 
 
 __all__ = ["BakeOptions", "GENERATED", "OUTPUT_OPTIONS", "RUNTIME", "SPECS", "Spec",

@@ -23,6 +23,7 @@ from .colour_driver import Colourer
 from .exchange.export import export
 from .exchange.gltf import load_gltf
 from .exchange.images import write_image
+from .falsecolor import illuminance_scene
 from .layout import face_data, make_charts, pack_charts, page_faces
 from .options import GENERATED, BakeOptions, false_color_table
 from .outdir import check_target, json_bytes, staged
@@ -155,6 +156,8 @@ def bake(scene_path: str | os.PathLike, outdir: str | os.PathLike,
     t = time.perf_counter()
     table = false_color_table(opts)  # a bad table fails before any work too
     scene = load_gltf(scene_path)  # validates everything before any work
+    if opts.fc_quantity == "illuminance":  # false colours of E: neutral materials
+        scene = illuminance_scene(scene)
     check_target(target, overwrite=overwrite, protect=[*scene.source_files, *table_file])
     timings["load"] = time.perf_counter() - t
     progress("load", 1, 1)
