@@ -23,6 +23,35 @@ def relative_error(gpu: np.ndarray, ref: np.ndarray) -> np.ndarray:
     return np.divide(diff, den, out=np.zeros_like(diff), where=den > 0)
 
 
+FLT_MIN = float(np.finfo(np.float32).tiny)  # 2^-126: float32 flushes results below to zero
+
+
+def face_magnitude(faces, materials, textures, tex_max: dict | None = None) -> np.ndarray:
+    """(F,) float64: the largest luminance any point of each face can take in any
+    channel, ``color * max tex * (kd max E+ + ktd max E-) / pi + color * max tex *
+    SelfLum`` with the maxima over the face's corners and the texture's pixels. Every
+    term of L is >= 0, so it bounds every partial result of the GPU's float32 sum.
+    tex_max: a cache of each texture's per-channel maximum (texture index -> (3,))."""
+    tex_max = {} if tex_max is None else tex_max
+    mat = np.asarray(faces.material)
+    ef = np.abs(np.asarray(faces.e_front, np.float64)).max(axis=1)  # (F, 3)
+    eb = np.abs(np.asarray(faces.e_back, np.float64)).max(axis=1)
+    out = np.zeros(mat.shape[0])
+    for mi in np.unique(mat):
+        sel = mat == mi
+        m = materials[int(mi)]
+        col = np.abs(np.asarray(m.color, np.float64))
+        if m.texture is not None:
+            if m.texture not in tex_max:
+                px = np.asarray(textures[m.texture].pixels)
+                tex_max[m.texture] = np.abs(px.reshape(-1, px.shape[-1])[:, :3]).max(axis=0)
+            col = col * tex_max[m.texture]
+        lum = col * (abs(m.kd) * ef[sel] + abs(m.ktd) * eb[sel]) / np.pi + col * np.abs(
+            np.asarray(m.self_luminance, np.float64))
+        out[sel] = lum.max(axis=1)
+    return out
+
+
 class CheckAccumulator:
     """Bakes each page again with the float64 reference and compares."""
 
@@ -35,8 +64,11 @@ class CheckAccumulator:
         self.rel: list[np.ndarray] = []
         self.n = {"covered_gpu": [0, 0], "covered_ref": [0, 0], "mismatch": 0,
                   "mismatch_area_max": 0.0, "owner_differs": 0, "tie_texels": 0,
-                  "tie_rel_max": 0.0}
+                  "tie_rel_max": 0.0, "below_floor": 0, "below_floor_over": 0,
+                  "below_floor_abs_max": 0.0}
         self.worst = (-1.0, None)
+        self.worst_floor = (-1.0, None)  # (error / bound, texel) below the relative floor
+        self.tex_max: dict = {}
 
     def add(self, p: int, size, faces, first_face: int, page: BakedPage) -> None:
         from . import reference
@@ -73,6 +105,32 @@ class CheckAccumulator:
                 self.worst = (float(err[j]), {"page": p, "x": int(j[1]), "y": int(j[0]),
                                               "gpu": page.luminance[j].tolist(),
                                               "reference": L[j].tolist()})
+            self._below_floor(p, faces, owner, page.luminance, L, bb)
+
+    def _below_floor(self, p, faces, owner, gpu, L, bb) -> None:
+        """Texels under the relative floor, whose relative error is measured against the
+        floor, not their own value: |gpu - ref| against the absolute bound
+        below_floor_abs x (their face's largest value) + 2^-126."""
+        mag = np.abs(L).max(axis=2)
+        below = bb & (mag < self.tol.rel_floor * float(mag.max(initial=0.0)))
+        if not below.any():
+            return
+        jj, ii = np.nonzero(below)
+        fm = face_magnitude(faces, self.scene.materials, self.scene.textures,
+                            self.tex_max)[owner[jj, ii]]
+        diff = np.abs(np.asarray(gpu[jj, ii], np.float64) - L[jj, ii]).max(axis=1)
+        bound = self.tol.below_floor_abs * fm + FLT_MIN
+        ratio = diff / bound
+        self.n["below_floor"] += int(jj.size)
+        self.n["below_floor_over"] += int((~(ratio <= 1.0)).sum())  # NaN counts as over
+        self.n["below_floor_abs_max"] = max(self.n["below_floor_abs_max"], float(diff.max()))
+        k = int(np.argmax(ratio))
+        if ratio[k] > self.worst_floor[0]:
+            j = (jj[k], ii[k])
+            self.worst_floor = (float(ratio[k]), {
+                "page": p, "x": int(ii[k]), "y": int(jj[k]), "gpu": gpu[j].tolist(),
+                "reference": L[j].tolist(), "face_max": float(fm[k]),
+                "bound": float(bound[k])})
 
     def result(self) -> dict:
         rel = np.concatenate(self.rel) if self.rel else np.zeros(1)
@@ -89,8 +147,16 @@ class CheckAccumulator:
             "rel_error_max": float(rel.max()),
             "rel_error_p999": float(np.percentile(rel, 99.9)),
             "worst_texel": self.worst[1],
+            # texels below the relative floor (rel_floor x the page's largest value),
+            # bounded absolutely: |gpu - ref| <= below_floor_abs x (their face's largest
+            # value) + 2^-126; ratio <= 1 and no texel over the bound when they hold
+            "below_floor_texels": self.n["below_floor"],
+            "abs_error_below_floor_max": self.n["below_floor_abs_max"],
+            "abs_error_below_floor_ratio_max": max(self.worst_floor[0], 0.0),
+            "below_floor_over_bound": self.n["below_floor_over"],
+            "below_floor_worst_texel": self.worst_floor[1],
             "tolerances": asdict(self.tol),
         }
 
 
-__all__ = ["CheckAccumulator", "relative_error"]
+__all__ = ["CheckAccumulator", "face_magnitude", "relative_error"]

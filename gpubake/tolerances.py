@@ -23,6 +23,16 @@ class Tolerances:
     # the absolute error of the bilinear weights, not its own 24 bits) and floored
     # at rel_floor of the page's largest value.
     rel_floor: float = 1e-6
+    # Texels below that floor are also bounded absolutely (the floored relative error
+    # alone lets a texel 1e-10 of a 15-decade page be off by many times its value):
+    # |L_gpu - L_ref| <= below_floor_abs * M + 2^-126, M the largest value any point
+    # of the owning face can take (max over channels of color * max tex * (kd max E+
+    # + ktd max E-) / pi + color * max tex * SelfLum). Every term of L is >= 0, so each
+    # of the ~12 float32 roundings is <= 2^-24 of a partial result <= M, and the
+    # barycentrics (double, rounded to float32; they sum to 1) move L by a few 2^-24
+    # of the corners' spread <= M: < 1e-6 M in all; 1e-4 (rel_max) keeps the margin
+    # of the clamped-point case on slivers. 2^-126: float32 flushes subnormals to 0.
+    below_floor_abs: float = 1e-4
     # Coverage: texels that the GPU and the exact clipping disagree on may
     # only be ties, i.e. exact intersection area below this (texel^2)...
     tie_area: float = 1e-6
