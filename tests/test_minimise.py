@@ -1,5 +1,11 @@
 """Minimisation: constant charts become 4x4 blocks, smooth charts lower densities, the
-error bound holds against the full-density bake, identical charts are stored once."""
+error bound holds against the full-density bake, identical charts are stored once.
+
+The bound is checked independently of ``minimise.verify``: the written pages of a
+minimised bake against those of a full-density bake, pixel by pixel, through each
+chart's mapping fitted from the two layouts' face corners; ``verify`` itself is tested
+on hand-made pages with planted violations.
+"""
 
 from __future__ import annotations
 
@@ -8,10 +14,14 @@ import json
 import numpy as np
 import pytest
 
+from gpubake import minimise
 from gpubake.cli import main
+from gpubake.layout import Charts
+from gpubake.stages import Layout
 from gpubake.synth import MaterialSpec, MeshSpec, SceneSpec, quad_grid, write_scene
 
-pytestmark = pytest.mark.gl
+gl = pytest.mark.gl
+BAKE = ["--atlas-size", "512", "--texel-size", "0.01", "--hdr", "-q"]
 
 
 def _scene(tmp_path, name="m.glb"):
@@ -32,12 +42,38 @@ def _scene(tmp_path, name="m.glb"):
                                                   materials=[MaterialSpec("w", kd=0.8)]))
 
 
-def test_minimisation_bound_and_savings(tmp_path):
-    scene = _scene(tmp_path)
-    out = tmp_path / "o"
-    assert main(["bake", str(scene), "-o", str(out), "--atlas-size", "512",
-                 "--texel-size", "0.01", "--hdr", "-q"]) == 0
-    rep = json.loads((out / "report.json").read_text())
+def _recording(fn, into: list):
+    """fn, appending what each call returns to ``into``."""
+    def call(*a, **k):
+        into.append(fn(*a, **k))
+        return into[-1]
+    return call
+
+
+@pytest.fixture(scope="module")
+def two_bakes(tmp_path_factory):
+    """The scene baked minimised and at full density (--max-error 0), both --hdr, with
+    the layouts each bake packed and its colourer (the pages' display function)."""
+    import gpubake.pipeline as pipeline
+
+    tmp = tmp_path_factory.mktemp("mini")
+    scene = _scene(tmp)
+    out = {}
+    for name, extra in (("min", []), ("full", ["--max-error", "0"])):
+        layouts, colourers = [], []
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(pipeline, "pack_charts", _recording(pipeline.pack_charts, layouts))
+            mp.setattr(pipeline, "Colourer", _recording(pipeline.Colourer, colourers))
+            assert main(["bake", str(scene), "-o", str(tmp / name), *BAKE, *extra]) == 0
+        rep = json.loads((tmp / name / "report.json").read_text())
+        out[name] = {"dir": tmp / name, "report": rep, "layouts": layouts,
+                     "display": colourers[0].display}
+    return out
+
+
+@gl
+def test_minimisation_bound_and_savings(two_bakes):
+    rep = two_bakes["min"]["report"]
     m = rep["minimisation"]
     assert m["constant_charts"] >= 1
     assert m["scaled_charts"] >= 1
@@ -47,14 +83,103 @@ def test_minimisation_bound_and_savings(tmp_path):
     assert m.get("charts_over_bound", 0) == 0
 
     # the same scene without minimisation: more texels, same picture within the bound
-    out0 = tmp_path / "o0"
-    assert main(["bake", str(scene), "-o", str(out0), "--atlas-size", "512",
-                 "--texel-size", "0.01", "--max-error", "0", "-q"]) == 0
-    rep0 = json.loads((out0 / "report.json").read_text())
+    rep0 = two_bakes["full"]["report"]
     assert rep0["minimisation"] is None
     assert rep0["atlases"]["covered_texels"] > rep["atlases"]["covered_texels"]
 
 
+def _read(path) -> np.ndarray:
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(str(path))
+    assert inp is not None, oiio.geterror()
+    try:
+        spec = inp.spec()
+        px = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
+    finally:
+        inp.close()
+    return np.asarray(px, np.float64).reshape(spec.height, spec.width, spec.nchannels)
+
+
+def _sample(img: np.ndarray, fx: np.ndarray, fy: np.ndarray) -> np.ndarray:
+    """A viewer's bilinear lookup of a whole page at texel coordinates (texel (i, j)
+    centred at (i, j)), clamp-to-edge at the page border: (N, C)."""
+    h, w = img.shape[:2]
+    x0, y0 = np.floor(fx).astype(int), np.floor(fy).astype(int)
+    tx, ty = (fx - x0)[:, None], (fy - y0)[:, None]
+
+    def at(y, x):
+        return img[np.clip(y, 0, h - 1), np.clip(x, 0, w - 1)]
+
+    return ((1 - ty) * ((1 - tx) * at(y0, x0) + tx * at(y0, x0 + 1))
+            + ty * ((1 - tx) * at(y0 + 1, x0) + tx * at(y0 + 1, x0 + 1)))
+
+
+def _chart_map(full: Layout, final: Layout, c: int):
+    """(x scale, x offset, y scale, y offset) taking chart c's full-density page
+    coordinates to its final ones, fitted from the corners of its faces (matched by
+    triangle and side) in the two layouts: no use of chart_scale or of verify's mapping."""
+    kf, kn = np.flatnonzero(full.face_chart == c), np.flatnonzero(final.face_chart == c)
+    kf = kf[np.lexsort((full.face_side[kf], full.face_tri[kf]))]
+    kn = kn[np.lexsort((final.face_side[kn], final.face_tri[kn]))]
+    assert np.array_equal(full.face_tri[kf], final.face_tri[kn])
+    p = full.face_xy[kf].reshape(-1, 2).astype(np.float64)
+    q = final.face_xy[kn].reshape(-1, 2).astype(np.float64)
+    fit = []
+    for k in range(2):
+        a, b = np.polyfit(p[:, k], q[:, k], 1)
+        assert np.abs(a * p[:, k] + b - q[:, k]).max() < 1e-3, c  # one affine map
+        fit += [a, b]
+    return fit
+
+
+@gl
+def test_minimised_pages_within_bound_of_full_bake(two_bakes):
+    """Every covered texel of the full-density bake against a viewer's bilinear lookup
+    of the minimised pages at the same surface point: within --max-error in display
+    units (what minimisation guarantees: its comparisons are before dither), and within
+    --max-error + 2 in the written 8-bit values (each side's dither moves a value by
+    less than one step)."""
+    mn, fu = two_bakes["min"], two_bakes["full"]
+    assert mn["report"]["color"] == fu["report"]["color"]  # one display function
+    display = mn["display"]
+    max_error = mn["report"]["minimisation"]["max_error_lsb"]
+    full = fu["layouts"][0]
+    final = mn["layouts"][-1]
+    assert len(fu["layouts"]) == 1 and len(mn["layouts"]) >= 2
+    np.testing.assert_array_equal(mn["layouts"][0].face_xy, full.face_xy)
+
+    def pages(b):
+        at = b["report"]["atlases"]
+        hdr = [_read(b["dir"] / f) for f in at["hdr_files"]]
+        return ([display(h[..., :3]) for h in hdr], [h[..., 3] > 0 for h in hdr],
+                [_read(b["dir"] / f)[..., :3] * 255 for f in at["files"]])
+
+    d_full, cov_full, q_full = pages(fu)
+    d_min, _, q_min = pages(mn)
+    worst, worst8, seen = {}, {}, np.zeros(len(d_full), np.int64)
+    for c in range(final.chart_rect.shape[0]):
+        ax, bx, ay, by = _chart_map(full, final, c)
+        x, y, w, h = (int(v) for v in full.chart_rect[full.chart_rep[c]])
+        pf, pn = int(full.chart_page[c]), int(final.chart_page[c])
+        jj, ii = np.nonzero(cov_full[pf][y:y + h, x:x + w])
+        jj, ii = jj + y, ii + x
+        if full.chart_rep[c] == c:
+            seen[pf] += jj.size
+        fx, fy = ax * (ii + 0.5) + bx - 0.5, ay * (jj + 0.5) + by - 0.5
+        worst[c] = float(np.abs(_sample(d_min[pn], fx, fy) - d_full[pf][jj, ii]).max())
+        worst8[c] = float(np.abs(_sample(q_min[pn], fx, fy) - q_full[pf][jj, ii]).max())
+    # every covered full-density texel was compared, through the chart that owns it
+    assert seen.tolist() == [int(m.sum()) for m in cov_full]
+    assert max(worst.values()) <= max_error + 1e-6, worst
+    assert max(worst8.values()) < max_error + 2, worst8
+    # and the scene exercises the bound: a smooth chart close to it
+    assert max(worst.values()) > 0.5 * max_error, worst
+    assert max(worst.values()) == pytest.approx(
+        mn["report"]["minimisation"]["verified_max_error_lsb"], abs=1e-3)
+
+
+@gl
 def test_minimised_bake_is_deterministic(tmp_path):
     scene = _scene(tmp_path)
     outs = []
@@ -68,6 +193,7 @@ def test_minimised_bake_is_deterministic(tmp_path):
         assert (outs[0] / f).read_bytes() == (outs[1] / f).read_bytes()
 
 
+@gl
 def test_two_sided_faces(tmp_path):
     """Negative sides: own texels where the sides differ, a 4x4 black block where the
     negative side is unlit, the positive side's texels where both sides are equal;
@@ -105,3 +231,113 @@ def test_two_sided_faces(tmp_path):
             fc = np.unique(lay.face_chart[front])
             assert set(lay.chart_rep[bc]) <= set(lay.chart_rep[fc])
             assert not lay.face_baked[back].any()  # drawn once, through the front
+
+
+# ---------------------------------------------------------------- minimise.verify
+def _verify_layouts(final_const: bool = True):
+    """Hand-made layouts of one 64 x 64 page: chart 0 smooth (16 x 16 texels, final at
+    half density, 8 x 8), chart 1 constant (16 x 16, final a 4 x 4 block whose inner
+    2 x 2 texels are covered), chart 2 a duplicate of chart 0. Faces 0, 1, 2 own them."""
+    n = 3
+
+    def lay(rect, scale, constant):
+        return Layout(face_tri=np.arange(n, dtype=np.int32), face_side=np.zeros(n, np.int8),
+                      face_page=np.zeros(n, np.int32), face_xy=np.zeros((n, 3, 2), np.float32),
+                      face_chart=np.arange(n, dtype=np.int32), chart_page=np.zeros(n, np.int32),
+                      chart_rect=np.array(rect, np.int32), chart_density=np.ones(n),
+                      page_sizes=np.array([[64, 64]], np.int32), padding=4,
+                      face_baked=np.array([True, True, False]), chart_scale=np.array(scale),
+                      chart_constant=np.array(constant), chart_rep=np.array([0, 1, 0], np.int32))
+
+    full = lay([[8, 8, 16, 16], [32, 8, 16, 16], [8, 8, 16, 16]], [1.0, 1.0, 1.0],
+               [False, False, False])
+    final = lay([[8, 8, 8, 8], [32, 32, 4, 4], [8, 8, 8, 8]], [0.5, 1.0, 0.5],
+                [False, final_const, False])
+    charts = Charts(tri=np.arange(n), side=np.zeros(n, np.int8), chart=np.arange(n),
+                    local=np.zeros((n, 3, 2)), ext=np.full((n, 2), 16.0), density=np.ones(n),
+                    textured=np.zeros(n, bool))
+    return full, final, charts
+
+
+def _verify_pages():
+    """(full lum, full owner, final lum, final owner), display values = luminance:
+    chart 0 a linear ramp (0.25 LSB per texel in x, 0.125 in y) whose corner texel
+    (15, 15) is uncovered, the final chart its 2 x 2 block means; chart 1 within 0.3 of
+    50, its final block 50."""
+    lum_f, own_f = np.zeros((64, 64, 3)), np.full((64, 64), -1, np.int32)
+    j, i = np.mgrid[0:16, 0:16]
+    lum_f[8:24, 8:24] = (100 + 0.25 * i + 0.125 * j)[..., None]
+    own_f[8:24, 8:24] = 0
+    own_f[23, 23] = -1
+    lum_f[8:24, 32:48] = (50 + 0.3 * np.sin(1.3 * i + 0.7 * j))[..., None]
+    lum_f[8, 32] = 50 + 0.3  # the largest deviation, at a corner
+    own_f[8:24, 32:48] = 1
+    lum_n, own_n = np.zeros((64, 64, 3)), np.full((64, 64), -1, np.int32)
+    cov = own_f[8:24, 8:24] == 0
+    s = np.where(cov[..., None], lum_f[8:24, 8:24], 0).reshape(8, 2, 8, 2, 3).sum((1, 3))
+    lum_n[8:16, 8:16] = s / cov.reshape(8, 2, 8, 2).sum((1, 3))[..., None]
+    own_n[8:16, 8:16] = 0
+    lum_n[33:35, 33:35] = 50.0
+    own_n[33:35, 33:35] = 1
+    return lum_f, own_f, lum_n, own_n
+
+
+def _verify(lum_f, own_f, lum_n, own_n, final_const=True):
+    full, final, charts = _verify_layouts(final_const)
+    return minimise.verify(full, final, charts, lambda p: (lum_f.astype(np.float32), own_f),
+                           lambda p: (lum_n.astype(np.float32), own_n),
+                           lambda v: np.asarray(v, np.float64))
+
+
+def test_verify_detects_planted_violations():
+    base = _verify_pages()
+    clean = _verify(*base)
+    # the ramp is reproduced inside; clamp-to-edge costs half a texel's slope at the rim
+    assert clean[0] == pytest.approx(0.1875, abs=1e-4) and clean[2] == clean[0]
+    assert clean[1] == pytest.approx(0.3, abs=1e-4)
+
+    def planted(edit):
+        pages = [a.copy() for a in base]
+        edit(*pages)
+        return _verify(*pages)
+
+    def spike_full(lf, of, ln, on):
+        lf[17, 13] += 3.0  # full-density texel (5, 9) of chart 0: not in any block mean
+
+    e = planted(spike_full)
+    assert e[0] == pytest.approx(3.0, abs=1e-4) and e[2] == e[0]  # the duplicate follows
+    assert e[1] == clean[1]
+
+    def spike_final(lf, of, ln, on):
+        ln[10, 13] += 2.0  # final texel (5, 2) of chart 0
+
+    # its nearest full-density texel centres, (10.5, 4.5) and (11.5, 5.5), sit a quarter
+    # texel from it on both axes: weight 0.75^2 (a mapping off by half a texel gives 1)
+    assert planted(spike_final)[0] == pytest.approx(2.0 * 0.75 ** 2, abs=1e-4)
+
+    def corner_full(lf, of, ln, on):
+        lf[23, 47] = 51.0  # the far corner of the constant chart
+
+    assert planted(corner_full)[1] == pytest.approx(1.0, abs=1e-4)
+
+    def shift_block(lf, of, ln, on):
+        ln[33:35, 33:35] = 50.8
+
+    assert planted(shift_block)[1] == pytest.approx(1.1, abs=1e-4)
+
+    def uncovered(lf, of, ln, on):
+        lf[23, 23] = 1e6  # uncovered full-density texel: no part of the picture
+        ln[32, 32] = ln[35, 35] = 1e6  # the block's gutter ring: filled before the lookup
+        ln[20, 20] = 1e6  # outside every chart
+
+    np.testing.assert_array_equal(planted(uncovered), clean)
+
+
+def test_verify_checks_changed_charts_only():
+    """A chart neither scaled nor constant in the final layout is baked as at full
+    density and not re-checked (the page test above compares it too); the others keep
+    their errors."""
+    base = _verify_pages()
+    e = _verify(*base, final_const=False)
+    assert e[0] == _verify(*base)[0]
+    assert e[1] == 0.0
