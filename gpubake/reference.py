@@ -25,9 +25,12 @@ Rules implemented (METHOD.txt section 2, as specified for gpubake):
   i.e. iff their interiors intersect. Zero-area (degenerate) triangles cover
   nothing; touching an edge or a corner does not cover.
 * **Ownership.** Among the faces covering a texel, the owner is the one whose
-  closed triangle is nearest to the texel centre (distance 0 if the centre is
-  inside or on the boundary); exact ties go to the lowest face index (the face
-  index is the draw order).
+  closed triangle is nearest to the texel centre (distance exactly 0 if the
+  centre is inside or on the boundary, by exact orientation signs); exact ties
+  go to the lowest face index (the face index is the draw order). Every face
+  containing the centre thus ties at 0 and the lowest index wins; the shader
+  does the same (exact 0 inside, GL_LESS in face order), and differs only where
+  its 24-bit depth cannot separate two distances (TOL.owner_dist_gap).
 * **Sample point.** The texel is evaluated at the nearest point of the owner
   (the centre itself when inside), with barycentrics ``(a, b, c)``.
 * **Luminance.** ``E+ = a E1 + b E2 + c E3`` (same for ``E-`` and ``uv0``),
@@ -822,6 +825,7 @@ def bake_page(
     width: int,
     height: int,
     chunk: int = DEFAULT_CHUNK,
+    raster: Raster | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Reference bake of one page.
 
@@ -829,13 +833,15 @@ def bake_page(
         xy: (F, 3, 2) page texel coordinates; e_front, e_back: (F, 3, 3);
             uv0: (F, 3, 2); material: (F,) int32 — as in stages.FaceData
             (float32 there, cast to float64 here).
+        raster: :func:`rasterize` of ``xy`` at this size, if already at hand
+            (the tests reuse its distances); computed otherwise.
 
     Returns:
         ``(L, covered, owner, area)``: L (H, W, 3) float64 (0 where uncovered),
         covered (H, W) bool, owner (H, W) int32 (-1 uncovered), area (H, W)
         float64 intersection area of the owner.
     """
-    r = rasterize(xy, width, height, chunk)
+    r = rasterize(xy, width, height, chunk) if raster is None else raster
     lum = np.zeros((height, width, 3))
     jj, ii = np.nonzero(r.owner >= 0)
     if jj.size:

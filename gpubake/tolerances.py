@@ -43,6 +43,17 @@ class Tolerances:
     # float32 cannot resolve; the two candidates differ by the attribute's chord
     # error over the edges, a few 1e-3 on adversarial slivers. Bounded, not exact.
     tie_rel_max: float = 1e-2
+    # Ownership: GPU and reference owners may differ only where the two faces' exact
+    # distances from the texel centre differ, by at most this (texel; exact ties go
+    # to the lowest face index in both, no mismatch allowed). The shader's distance
+    # is exact 0 inside and otherwise double from exact inputs (error ~1e-16 x page
+    # size), but goes through float32 gl_FragDepth = d / 0.75 (< 1 as
+    # d <= 0.71 on a covered texel: rounding <= 2^-25) and a 24-bit unorm depth
+    # buffer (step 2^-24): depths tie, and the first drawn face wins, only if d1, d2
+    # differ by < 0.75 (2^-24 + 2 * 2^-25) = 0.75 * 2^-23 = 8.9e-8; the depth test is
+    # monotone, so it never reverses a larger gap. (float32 length(), used before:
+    # noise up to 3.4e-7, and 0 inside was not exact.)
+    owner_dist_gap: float = 1e-7
     # Shader tone mapping vs its NumPy twin, in 8-bit steps: float32 vs
     # float64 before rounding can flip a value that lands on x.5 by one step.
     tonemap_lsb: int = 1

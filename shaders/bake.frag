@@ -6,8 +6,14 @@
 //     texture: bilinear, wrap modes applied to integer texel indices;
 //  3. interpolation: E+, E- and TEXCOORD_0 = a v1 + b v2 + c v3;
 //  4. luminance: L = color tex(uv0) (kd E+ + ktd E-) / pi + color tex(uv0) SelfLum;
-//  5. ownership: depth = distance(centre, triangle) / 0.75 with GL_LESS, so
-//     the nearest triangle wins and exact ties go to the first drawn face.
+//  5. ownership: depth = distance(centre, closed triangle) / 0.75 with GL_LESS
+//     (faces drawn in face order), so the nearest triangle wins and equal depths
+//     go to the first drawn face, i.e. the lowest face index. The distance is
+//     exactly 0 when the centre lies in the closed triangle (owner_dist), so
+//     among the faces containing the centre the lowest index wins, as in
+//     gpubake.reference; outside it is computed in double from exact inputs, and
+//     only the depth buffer's 24-bit quantisation makes distances closer than
+//     0.75 * 2^-23 texel equal (then too the first drawn face wins).
 flat in vec2 g_p[3];
 flat in vec3 g_ep[3];
 #ifdef TRANSMISSIVE
@@ -55,6 +61,34 @@ vec3 nearest_bary(vec2 r0, vec2 r1, vec2 r2, float s) {
         }
     }
     return bw;
+}
+
+// Distance from the texel centre to the closed triangle, for ownership (rule 5).
+// R: the corners relative to the centre in double, exact (float32 corner minus
+// the centre i + 0.5: the difference of two float32 values fits in a double).
+// Inside or on the boundary (the double edge functions all of one sign, not all
+// zero) it is exactly 0.0, not the float32 length of an interpolated point whose
+// rounding (~1e-7) would pick the owner among the faces containing the centre.
+// Outside: the nearest clamped projection onto the three edges, each edge taken
+// with its endpoints in lexicographic order, so that faces sharing an edge or a
+// corner get bit-identical distances from it (the tie then goes to draw order).
+double owner_dist(dvec2 R[3]) {
+    dvec3 e = dvec3(R[1].x * R[2].y - R[1].y * R[2].x, R[2].x * R[0].y - R[2].y * R[0].x,
+                    R[0].x * R[1].y - R[0].y * R[1].x);
+    bool pos = e.x >= 0.0lf && e.y >= 0.0lf && e.z >= 0.0lf;
+    bool neg = e.x <= 0.0lf && e.y <= 0.0lf && e.z <= 0.0lf;
+    if ((pos || neg) && e.x + e.y + e.z != 0.0lf) return 0.0lf;
+    double best = 1e30lf;
+    for (int k = 0; k < 3; ++k) {
+        dvec2 a = R[k], b = R[(k + 1) % 3];
+        if (b.x < a.x || (b.x == a.x && b.y < a.y)) { dvec2 t = a; a = b; b = t; }
+        dvec2 d = b - a;
+        double dd = dot(d, d);
+        double t = dd > 0.0lf ? clamp(-dot(a, d) / dd, 0.0lf, 1.0lf) : 0.0lf;
+        dvec2 q = a + t * d;
+        best = min(best, dot(q, q));
+    }
+    return sqrt(best);
 }
 
 // The barycentrics used for interpolation, in double precision from the float32
@@ -123,9 +157,10 @@ void main() {
         vec2 n = s * vec2(d.y, -d.x);
         if (-dot(n, R[e]) >= 0.5 * (abs(n.x) + abs(n.y))) discard;
     }
+    dvec2 RD[3] = dvec2[3](dvec2(g_p[0]) - dvec2(c), dvec2(g_p[1]) - dvec2(c),
+                           dvec2(g_p[2]) - dvec2(c));
+    gl_FragDepth = float(owner_dist(RD) / 0.75lf);
     vec3 w = nearest_bary(r0, r1, r2, s);
-    vec2 q = w.x * r0 + w.y * r1 + w.z * r2;
-    gl_FragDepth = length(q) * (1.0 / 0.75);
 
     dvec3 wd = bary_dp(r0, r1, r2, w);
     vec3 wf = vec3(wd);

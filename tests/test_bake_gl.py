@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pytest
 
@@ -50,35 +52,92 @@ def _faces(xy, rng, e_scale=100.0, mat=None, uv_scale=1.0, uv_offset=0.0):
         material=np.zeros(f, np.int32) if mat is None else mat)
 
 
+@dataclass(frozen=True)
+class Ref:
+    """The reference bake of a page, with what the owner check needs."""
+
+    faces: FaceData
+    materials: list
+    textures: list
+    raster: reference.Raster
+    L: np.ndarray
+    covered: np.ndarray
+    owner: np.ndarray
+    area: np.ndarray
+
+
+def _reference(faces, materials, textures, size):
+    raster = reference.rasterize(faces.xy, *size)
+    L, covered, owner, area = reference.bake_page(
+        faces.xy, faces.e_front, faces.e_back, faces.uv0, faces.material, materials, textures,
+        *size, raster=raster)
+    return Ref(faces, materials, textures, raster, L, covered, owner, area)
+
+
 def _compare(gl_session, faces, materials, textures, size):
     baker = GLBaker(gl_session, materials, textures)
     page = baker.bake_page(0, size, faces)
-    L, covered, owner, area = reference.bake_page(
-        faces.xy, faces.e_front, faces.e_back, faces.uv0, faces.material, materials, textures,
-        *size)
-    return page, L, covered, owner, area
+    return page, _reference(faces, materials, textures, size)
 
 
 def _rel(gpu, ref, mask):
     return relative_error(gpu, ref)[mask]
 
 
-def _assert_close(page, L, covered, owner, area):
+def _owner_check(page, ref):
+    """Assert that the GPU's owner is the reference's on every texel both cover, but
+    for near-ties (the two faces' distances differ, by at most TOL.owner_dist_gap) and
+    coverage ties (the reference's owner grazes the texel, area < TOL.tie_area: then
+    the GPU's must be the nearest of the faces that surely cover it), which are
+    counted. Returns the reference luminance and owner area *of the GPU's owner* (the
+    reference's values but on those texels) and the mask of texels both cover."""
+    h, w = ref.owner.shape
+    audit = coverage_audit(ref.faces.xy, w, h, page.owner, ref=ref.raster,
+                           owner_gap=TOL.owner_dist_gap, tie_area=TOL.tie_area)
+    both = page.covered & ref.covered
+    n_mm = audit["owner_mismatch"]
+    print(f"owners: {int(both.sum())} texels compared, {n_mm} mismatches "
+          f"({audit['owner_mismatch_coverage_tie']} coverage ties, max distance gap "
+          f"{audit['owner_mismatch_max_dist_gap']:.3g})")
+    gaps = audit["owner_mismatch_gaps"]
+    assert audit["owner_mismatch_over_gap"] == 0, (
+        f"{audit['owner_mismatch_over_gap']} of {int(both.sum())} texels owned by another "
+        f"face than the reference's: {n_mm} mismatches, {int((gaps == 0).sum())} exact ties "
+        f"not won by the lowest face index, {int((np.abs(gaps) > TOL.owner_dist_gap).sum())} "
+        f"with a distance gap > {TOL.owner_dist_gap} (max {gaps.max():.3g}), "
+        f"{audit['owner_mismatch_noncovering']} by a face of area 0; e.g. (ix, iy) "
+        f"{audit['owner_mismatch_texels'][:5].tolist()}")
+    L, area = ref.L, ref.area
+    if n_mm:
+        ix, iy = audit["owner_mismatch_texels"].T
+        f = page.owner[iy, ix]
+        fd = ref.faces
+        L, area = L.copy(), area.copy()
+        L[iy, ix] = reference.luminance(audit["owner_mismatch_bary"], fd.e_front[f],
+                                        fd.e_back[f], fd.uv0[f], fd.material[f],
+                                        ref.materials, ref.textures)
+        area[iy, ix] = audit["owner_mismatch_area"]
+    return L, area, both
+
+
+def _assert_close(page, ref):
+    covered = ref.covered
     mism = page.covered != covered
     n = max(int(covered.sum()), 1)
     assert mism.sum() <= TOL.coverage_mismatch_fraction * n + 0, (
         f"{mism.sum()} coverage mismatches of {n}")
     if mism.any():
         # only ties: texels whose exact intersection area is below tie_area
-        assert np.all(area[mism & covered] < TOL.tie_area)
-    both = page.covered & covered
+        assert np.all(ref.area[mism & covered] < TOL.tie_area)
+    # every texel both cover is compared, with the GPU's owner (checked first)
+    L, area, both = _owner_check(page, ref)
     # texels whose square the owner touches with area < tie_area are ties of the
     # coverage rule (a sliver grazing the square): where the nearest point is
     # ambiguous to float32, two edges' candidates differ by the field's chord error
     ties = area < TOL.tie_area
-    tie_rel = _rel(page.luminance, L, both & (page.owner == owner) & ties)
+    tie_rel = _rel(page.luminance, L, both & ties)
     assert tie_rel.size == 0 or tie_rel.max() <= TOL.tie_rel_max, tie_rel.max()
-    rel = _rel(page.luminance, L, both & (page.owner == owner) & ~ties)
+    rel = _rel(page.luminance, L, both & ~ties)
     if rel.size:
         assert np.percentile(rel, 99.9) <= TOL.rel_p999, np.percentile(rel, 99.9)
         assert rel.max() <= TOL.rel_max, rel.max()
@@ -89,9 +148,9 @@ def test_random_triangles_all_kinds(gl_session):
     xy = random_triangles(rng, 3000, 256, 256)
     faces = _faces(xy, rng)
     mats = [Material("m", color=(0.9, 0.7, 0.5), kd=0.8, ktd=0.3, self_luminance=(1, 2, 3))]
-    page, L, covered, owner, area = _compare(gl_session, faces, mats, [], (256, 256))
-    _assert_close(page, L, covered, owner, area)
-    audit = coverage_audit(faces.xy, 256, 256, page.owner)
+    page, ref = _compare(gl_session, faces, mats, [], (256, 256))
+    _assert_close(page, ref)
+    audit = coverage_audit(faces.xy, 256, 256, page.owner, ref=ref.raster)
     assert audit["missed_over_threshold"] == 0, audit
     assert audit["extra"] == 0, audit
 
@@ -142,9 +201,9 @@ def test_illuminance_range_1e_6_to_1e9(gl_session):
     faces = FaceData(faces.xy, ef.astype(np.float32), eb.astype(np.float32), faces.uv0,
                      faces.material)
     mats = [Material("m", kd=1.0, ktd=1.0)]
-    page, L, covered, owner, area = _compare(gl_session, faces, mats, [], (128, 128))
+    page, ref = _compare(gl_session, faces, mats, [], (128, 128))
     assert np.isfinite(page.luminance).all() and (page.luminance >= 0).all()
-    both = page.covered & covered & (page.owner == owner)
+    L, _, both = _owner_check(page, ref)
     # per-face relative error: relative to each texel's own value (faces don't mix)
     rel = (np.abs(page.luminance - L) / np.maximum(L, 1e-300)).max(axis=2)[both & (L.max(2) > 0)]
     assert np.percentile(rel, 99.9) <= TOL.rel_p999 and rel.max() <= TOL.rel_max
@@ -163,9 +222,7 @@ def test_variants_and_multiple_materials(gl_session):
     baker = GLBaker(gl_session, mats, [tex])
     page = baker.bake_page(0, (128, 128), faces)
     assert baker.draw_calls == 4
-    L, covered, owner, area = reference.bake_page(
-        faces.xy, faces.e_front, faces.e_back, faces.uv0, faces.material, mats, [tex], 128, 128)
-    _assert_close(page, L, covered, owner, area)
+    _assert_close(page, _reference(faces, mats, [tex], (128, 128)))
 
 
 def test_analytic_triangle(gl_session):
@@ -216,5 +273,60 @@ def test_one_draw_call_per_variant_and_texture(gl_session):
     baker = GLBaker(gl_session, mats, [tex])
     page = baker.bake_page(0, (64, 64), faces)
     assert baker.draw_calls == 3
-    _assert_close(page, *reference.bake_page(faces.xy, faces.e_front, faces.e_back, faces.uv0,
-                                             faces.material, mats, [tex], 64, 64))
+    _assert_close(page, _reference(faces, mats, [tex], (64, 64)))
+
+
+def _tie_pages():
+    """One-texel pages (centre (0.5, 0.5)) of two faces, face 0 drawn first, each
+    covering the texel with positive area, at distances that tie exactly or nearly:
+
+    * "inside": both contain the centre (on their shared diagonal) -> distance 0 each;
+    * "corner": the centre outside both, nearest to their shared corner (0.7, 0.7);
+    * "gap k": face 0's edge at x = 0.2 + k ulp, face 1's at x = 0.8, both vertical:
+      face 0 is farther by -k * 1.5e-8 texel (k < 0), nearer (k > 0), level (k = 0);
+    * "grazing": face 1, a sliver 3e-8 texel^2 of which lies in the square, is the
+      nearest (3e-7) but a coverage tie: float32 does not see it there, face 0 wins.
+    Returns [(name, xy (2, 3, 2) float32, owner both must pick or None: either within
+    the tolerances)]."""
+    diag = [[[0, 0], [1, 0], [1, 1]], [[0, 0], [1, 1], [0, 1]]]
+    corner = [[[0.7, 0.7], [1.0, 0.8], [0.95, 1.0]], [[0.7, 0.7], [0.9, 1.0], [0.7, 1.0]]]
+    out = []
+    for name, t in (("inside", diag), ("corner", corner)):
+        t = np.array(t, np.float32)
+        out += [(name, t, 0), (name + " swapped", t[::-1].copy(), 0)]
+    xb = np.float32(0.8)
+    xa0 = np.float32(1.0) - xb  # exact: 0.5 - xa0 == xb - 0.5
+    for k in (-12, -8, -4, -3, -2, -1, 0, 1, 2):
+        xa = xa0 + np.float32(k) * np.spacing(xa0)
+        t = np.array([[[0.0, 0.5], [xa, 0.0], [xa, 1.0]], [[1.0, 0.5], [xb, 1.0], [xb, 0.0]]],
+                     np.float32)
+        gap = (0.5 - np.float64(xa)) - (np.float64(xb) - 0.5)
+        out.append((f"gap {k}", t, None if 0 < gap <= TOL.owner_dist_gap else int(gap > 0)))
+    graze = [[[-1.0, -2.248369216918945], [38.33157730102539, 9.842424392700195],
+              [15.61562156677246, 23.59697723388672]],
+             [[1.0000009536743164, 1.0], [0.0, 0.0],
+              [-1.0132789611816406e-06, -9.5367431640625e-07]]]
+    out.append(("grazing", np.array(graze, np.float32), None))
+    return out
+
+
+def test_exact_and_near_ties_of_ownership(gl_session):
+    """Exact ties (equal distances, 0 inside) go to the first drawn face in both paths;
+    distances closer than the 24-bit depth resolves may go either way, and so may a
+    face that only grazes the texel (counted, within TOL); every other pair goes to the
+    nearer face."""
+    rng = np.random.default_rng(12)
+    mats = [Material("m", kd=0.5, ktd=0.5)]
+    baker = GLBaker(gl_session, mats, [])
+    differ = []
+    for name, xy, want in _tie_pages():
+        faces = _faces(xy, rng)
+        page = baker.bake_page(0, (1, 1), faces)
+        ref = _reference(faces, mats, [], (1, 1))
+        assert page.covered[0, 0] and ref.covered[0, 0], name
+        if want is not None:
+            assert page.owner[0, 0] == ref.owner[0, 0] == want, name
+        if page.owner[0, 0] != ref.owner[0, 0]:
+            differ.append(name)
+        _assert_close(page, ref)  # owners differ only as tolerated, luminance of the GPU's
+    print(f"owners differ, as tolerated, on {differ}")

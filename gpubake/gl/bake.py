@@ -2,7 +2,10 @@
 (material variant, page), into float32 framebuffers.
 
 Outputs per page: RGBA32F luminance (alpha = coverage), R32I owner face
-index + 1, DEPTH32F distance used for ownership.
+index + 1, and a depth attachment (24-bit unorm: moderngl's depth_texture)
+holding distance / 0.75 of the texel centre from the owner, which decides
+ownership: 0 inside a face, GL_LESS, faces drawn in face order, so the nearest
+face wins and equal depths go to the lowest face index (shaders/bake.frag).
 """
 
 from __future__ import annotations
@@ -150,6 +153,8 @@ class GLBaker:
         fbo.viewport = (0, 0, *size)
         fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
         ctx.enable_only(moderngl.DEPTH_TEST)
+        # strictly less: at equal depth (0 for every face containing the texel
+        # centre) the first drawn face keeps the texel; draws go in face order
         ctx.depth_func = "<"
         group = draw_groups(self.materials)[faces.material] if faces.material.size else \
             np.zeros(0, int)

@@ -24,6 +24,8 @@ def coverage_audit(
     chunk: int = DEFAULT_CHUNK,
     missed_threshold: float = 1e-6,
     ref: Raster | None = None,
+    owner_gap: float | None = None,
+    tie_area: float = 0.0,
 ) -> dict:
     """Compare another rasteriser's owner map with exact coverage and ownership.
 
@@ -31,6 +33,16 @@ def coverage_audit(
         xy: (F, 3, 2) page texel coordinates the other rasteriser drew.
         gpu_owner: (H, W) int owner map of the other rasteriser (-1 uncovered).
         ref: this module's :func:`rasterize` of the same page, if already at hand.
+        owner_gap: if given, owner mismatches are tolerated only where the two
+            faces' distances from the texel centre differ, by at most this (texel;
+            near-ties the other rasteriser may resolve either way; an exact tie has
+            one answer, the lowest face index), and ``ok`` also requires
+            ``owner_mismatch_over_gap == 0``.
+        tie_area: with owner_gap, also tolerate coverage ties: where the reference
+            owner covers the texel with area < tie_area (the other rasteriser may
+            not see it there) or the other's owner does with no greater distance,
+            its owner must be the nearest (lowest index on exact ties; near-ties as
+            above) of itself and the faces covering the texel with area >= tie_area.
 
     Returns a dict with
       ``texels``: W*H; ``ref_covered`` / ``gpu_covered``: covered-texel counts;
@@ -45,7 +57,17 @@ def coverage_audit(
       ``owner_mismatch_noncovering``: of those, where the gpu owner has area 0;
       ``owner_mismatch_max_dist_gap``: max over mismatches of
       dist(gpu owner) - dist(reference owner) (>= 0; small values mean near-ties);
-      ``ok``: missed_over_threshold == 0 and extra == 0.
+      ``owner_mismatch_texels``: (K, 2) int (ix, iy) of all of them;
+      ``owner_mismatch_gaps``: (K,) that gap per mismatch (inf for an owner id out
+      of range); ``owner_mismatch_area``: (K,) exact area of the gpu owner on the
+      texel; ``owner_mismatch_bary``: (K, 3) barycentrics of the gpu owner's nearest
+      point to the centre (the reference's sample point had it been the owner);
+      ``owner_mismatch_coverage_tie``: mismatches tolerated as coverage ties;
+      ``owner_mismatch_over_gap``: the others with gap == 0 (an exact tie lost by
+      the lowest face index), gap > owner_gap or a gpu owner of area 0 (0 when
+      owner_gap is None);
+      ``ok``: missed_over_threshold == 0 and extra == 0 (and, with owner_gap,
+      owner_mismatch_over_gap == 0).
     """
     xy64 = np.asarray(xy, dtype=np.float64).reshape(-1, 3, 2)
     gpu_owner = np.asarray(gpu_owner).reshape(height, width)
@@ -71,6 +93,9 @@ def coverage_audit(
     mm = np.flatnonzero(both & (ro != g))
     noncov = 0
     gap = 0.0
+    gaps = np.zeros(0)
+    area = np.zeros(0)
+    bary = np.zeros((0, 3))
     if mm.size:
         f = g[mm].astype(np.int64)
         valid = (f >= 0) & (f < xy64.shape[0])
@@ -78,11 +103,27 @@ def coverage_audit(
         a = np.zeros(mm.size)
         a[valid] = clip_area(xy64[f[valid]], ix[valid], iy[valid])
         noncov = int((a <= 0.0).sum())
+        area = a
         cen = np.stack([ix + 0.5, iy + 0.5], 1)
-        _, d = nearest_barycentrics(xy64[np.clip(f, 0, max(xy64.shape[0] - 1, 0))], cen)
+        bary, d = nearest_barycentrics(xy64[np.clip(f, 0, max(xy64.shape[0] - 1, 0))], cen)
         d = np.where(valid, d, np.inf)
-        gap = float(np.max(d - ref.dist.reshape(-1)[mm]))
-    over = int((amax[mi] > missed_threshold).sum())
+        gaps = d - ref.dist.reshape(-1)[mm]
+        gap = float(np.max(gaps))
+    over = cover_tie = 0
+    if owner_gap is not None and mm.size:
+        near = (gaps > 0.0) & (gaps <= owner_gap) & (area > 0.0)
+        tie = ~near & ((ref.area.reshape(-1)[mm] < tie_area) | ((area < tie_area) & (gaps <= 0)))
+        for k in np.flatnonzero(tie):
+            # the owner among itself and the faces that cover the texel for sure
+            sel = np.flatnonzero((t == mm[k]) & (pairs.area >= tie_area) & (pairs.face != f[k]))
+            if sel.size:
+                _, dk = nearest_barycentrics(xy64[pairs.face[sel]], cen[[k] * sel.size])
+                best = pairs.face[sel][dk == dk.min()].min()
+                dg = d[k] - dk.min()
+                tie[k] = dg < 0.0 or (dg == 0.0 and f[k] < best) or 0.0 < dg <= owner_gap
+        cover_tie = int(tie.sum())
+        over = int((~near & ~tie).sum())
+    missed_over = int((amax[mi] > missed_threshold).sum())
     return {
         "texels": npx,
         "ref_covered": int(ref_cov.sum()),
@@ -90,12 +131,18 @@ def coverage_audit(
         "missed": int(mi.size),
         "max_missed_area": float(amax[mi].max()) if mi.size else 0.0,
         "max_missed_area_sum": float(asum[mi].max()) if mi.size else 0.0,
-        "missed_over_threshold": over,
+        "missed_over_threshold": missed_over,
         "missed_texels": np.stack([worst % width, worst // width], 1).astype(np.int64),
         "extra": int(extra.sum()),
         "extra_texels": np.stack([ei % width, ei // width], 1).astype(np.int64),
         "owner_mismatch": int(mm.size),
         "owner_mismatch_noncovering": noncov,
         "owner_mismatch_max_dist_gap": gap,
-        "ok": over == 0 and int(extra.sum()) == 0,
+        "owner_mismatch_texels": np.stack([mm % width, mm // width], 1).astype(np.int64),
+        "owner_mismatch_gaps": gaps,
+        "owner_mismatch_area": area,
+        "owner_mismatch_bary": bary,
+        "owner_mismatch_coverage_tie": cover_tie,
+        "owner_mismatch_over_gap": over,
+        "ok": missed_over == 0 and int(extra.sum()) == 0 and over == 0,
     }
