@@ -279,8 +279,8 @@ def generate(path: str | Path, rooms: int = 12, subdiv: int = 3, uv1: bool = Tru
              source: str | Path = ROOM, seed: int = 0, spacing: float = 1.0) -> GenInfo:
     """Write a generated scene to ``path`` (.glb) and describe it.
 
-    rooms: copies of the source laid out on a square grid with ``spacing`` m
-    between bounding boxes; subdiv: each triangle becomes subdiv^2 triangles.
+    rooms: copies of the source laid out on a square grid in the floor plane (x, z: the
+    source is +Y up) with ``spacing`` m between bounding boxes; subdiv: each triangle becomes subdiv^2 triangles.
     uv1: give TEXCOORD_1 (xatlas layout of each source mesh, interpolated).
     Indices are always 32-bit. Room ``r`` has illuminance scaled by
     :func:`room_scale` (room 0 keeps the source's values).
@@ -331,7 +331,7 @@ def generate(path: str | Path, rooms: int = 12, subdiv: int = 3, uv1: bool = Tru
     gl_meshes, nodes = [], []
     ntri = nvert = 0
     for r in range(rooms):
-        off = np.array([(r % cols) * step[0], (r // cols) * step[1], 0.0])
+        off = np.array([(r % cols) * step[0], 0.0, (r // cols) * step[2]])  # +Y up
         k = room_scale(r, seed)
         for m, s in zip(meshes, shared):
             attrs = {"POSITION": add((m.attrs["POSITION"] + off).astype(np.float32), "VEC3",
