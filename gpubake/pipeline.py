@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
+from ._version import __version__
 from .check import CheckAccumulator
 from .colour_driver import Colourer
 from .exchange.export import export
@@ -131,36 +131,47 @@ def export_mesh(scene: Scene, layout: Layout, page_files: tuple[str, ...]) -> Ex
 
 
 # ---------------------------------------------------------------- main entry
-def bake(scene_path: str | os.PathLike, outdir: str | os.PathLike,
+def bake(scene_path: str | os.PathLike | Scene, outdir: str | os.PathLike,
          opts: BakeOptions | None = None, *, overwrite: bool = False,
          extra_report: dict | None = None, page_baker: PageBaker | None = None,
          progress: ProgressFn | None = None, gl=None) -> dict:
     """Bake a scene into the folder ``outdir``; returns the report (also report.json).
 
-    overwrite: replace ``outdir`` even when it holds files gpubake did not write (never
-    a folder holding an input). extra_report: entries merged into report.json (e.g. a
-    batch's input hash). page_baker: bakes the pages instead of the options' backend
-    (:class:`~gpubake.stages.PageBaker`: Dask workers, a service's limits). progress:
-    ``(stage, done, total)`` (default: :class:`Progress` on stderr unless quiet). gl: a
-    :class:`~gpubake.gl.session.GLSession` to use (the caller keeps owning it);
-    otherwise the bake opens one for the GL backend and releases it.
+    scene_path: a .glb/.gltf file, or a :class:`~gpubake.stages.Scene` already loaded
+    or built from arrays (the load step is then skipped; the output folder is checked
+    against the files it came from, and its outputs are named after the file, or
+    ``scene.*`` for arrays). overwrite: replace ``outdir`` even when it holds files
+    gpubake did not write (never a folder holding an input). extra_report: entries
+    merged into report.json (e.g. a batch's input hash). page_baker: bakes the pages
+    instead of the options' backend (:class:`~gpubake.stages.PageBaker`: Dask workers,
+    a service's limits). progress: ``(stage, done, total)`` (default: :class:`Progress`
+    on stderr unless quiet). gl: a :class:`~gpubake.gl.session.GLSession` to use (the
+    caller keeps owning it); otherwise the bake opens one for the GL backend and
+    releases it.
     """
     opts = opts if opts is not None else BakeOptions()
     progress = progress or Progress(opts.quiet)
     timings: dict[str, float] = {}
     t_all = time.perf_counter()
     table_file = [opts.false_color] if opts.false_color not in (None, GENERATED) else []
+    given = scene_path if isinstance(scene_path, Scene) else None
+    inputs = list(given.source_files) if given is not None else [scene_path]
     # refused before any work; once loaded, the files the scene references are known too
-    target = check_target(outdir, overwrite=overwrite, protect=[scene_path, *table_file])
+    target = check_target(outdir, overwrite=overwrite, protect=[*inputs, *table_file])
 
     t = time.perf_counter()
     table = false_color_table(opts)  # a bad table fails before any work too
-    scene = load_gltf(scene_path)  # validates everything before any work
+    if given is None:
+        scene = load_gltf(scene_path)  # validates everything before any work
+    else:
+        scene = given  # validated when it was built
     if opts.fc_quantity == "illuminance":  # false colours of E: neutral materials
         scene = illuminance_scene(scene)
-    check_target(target, overwrite=overwrite, protect=[*scene.source_files, *table_file])
+    if given is None:
+        check_target(target, overwrite=overwrite, protect=[*scene.source_files, *table_file])
     timings["load"] = time.perf_counter() - t
     progress("load", 1, 1)
+    stem = "scene" if scene.in_memory else Path(scene.path).stem
 
     t = time.perf_counter()
     charts = make_charts(scene, opts.layout)
@@ -175,8 +186,8 @@ def bake(scene_path: str | os.PathLike, outdir: str | os.PathLike,
         gl = GLSession(opts.gl_backend, opts.device)
     try:
         with staged(target) as stage:
-            report = _bake_into(scene, charts, layout, stage, Path(scene_path).stem, opts,
-                                progress, timings, page_baker, table, gl)
+            report = _bake_into(scene, charts, layout, stage, stem, opts, progress, timings,
+                                page_baker, table, gl)
             report.update(extra_report or {})
             report["timings_s"]["total"] = time.perf_counter() - t_all
             (stage / "report.json").write_bytes(json_bytes(report))

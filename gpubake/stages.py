@@ -118,9 +118,16 @@ class Camera:
     name: str = "camera"
 
 
+#: ``Scene.path`` of a scene built from arrays in memory (``gpubake.Scene.from_arrays``,
+#: ``from_meshes``): messages name it where they name a file, report.json says "arrays"
+IN_MEMORY = "<arrays>"
+
+
 @dataclass(frozen=True)
 class Scene:
     """A loaded, validated scene flattened to world space.
+
+    path: the scene file, or :data:`IN_MEMORY` for a scene built from arrays.
 
     positions: (T, 3, 3) float64, metres, world space.
     uv0:       (T, 3, 2) float64, TEXCOORD_0 (zeros where the mesh has none).
@@ -151,6 +158,11 @@ class Scene:
     @property
     def triangle_count(self) -> int:
         return int(self.positions.shape[0])
+
+    @property
+    def in_memory(self) -> bool:
+        """Built from arrays (no scene file)."""
+        return self.path == IN_MEMORY
 
 
 @dataclass(frozen=True)

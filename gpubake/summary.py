@@ -17,7 +17,9 @@ def scene_summary(scene: Scene) -> dict:
                      "self_luminance": list(m.self_luminance), "double_sided": m.double_sided})
     feats = sorted({f for m in scene.materials for f in m.features()})
     return {
-        "file": scene.path,
+        # where the scene came from: a file, or arrays handed to the Python API
+        "source": "arrays" if scene.in_memory else "file",
+        "file": None if scene.in_memory else scene.path,
         "triangles": scene.triangle_count,
         "meshes": len(scene.meshes),
         "materials": len(scene.materials),

@@ -131,19 +131,20 @@ def _walk_nodes(doc: _Doc) -> list[tuple[int, np.ndarray]]:
     return out
 
 
-def _first_bad(arr: np.ndarray, bad: np.ndarray) -> str:
+def _first_bad(arr: np.ndarray, bad: np.ndarray, row: str = "element") -> str:
     idx = np.argwhere(bad)[0]
-    row = int(idx[0])
+    r = int(idx[0])
     comp = int(idx[1]) if idx.size > 1 else 0
-    return f"element {row} (component {comp}, value {plain(arr[tuple(idx)])})"
+    return f"{row} {r} (component {comp}, value {plain(arr[tuple(idx)])})"
 
 
-def _check_finite(doc: _Doc, where: str, attr: str, arr: np.ndarray) -> None:
+def check_finite(path: str, where: str, attr: str, arr: np.ndarray, row: str = "element") -> None:
+    """NaN/Inf in a float attribute: :class:`SceneDataError` naming the first bad element."""
     if arr.dtype.kind == "f":
         bad = ~np.isfinite(arr)
         if bad.any():
-            raise SceneDataError(f"{doc.path}: {where}: attribute {attr}: NaN/Inf at "
-                                 + _first_bad(arr, bad))
+            raise SceneDataError(f"{path}: {where}: attribute {attr}: NaN/Inf at "
+                                 + _first_bad(arr, bad, row))
 
 
 #: Largest illuminance (lux) and self-luminance (cd/m^2) accepted: 1e9 beyond the sun's
@@ -151,24 +152,39 @@ def _check_finite(doc: _Doc, where: str, attr: str, arr: np.ndarray) -> None:
 MAX_PHOTOMETRIC = 1e18
 
 
-def _check_nonneg(doc: _Doc, where: str, attr: str, arr: np.ndarray) -> None:
+def check_illuminance(path: str, where: str, attr: str, arr: np.ndarray,
+                      row: str = "element") -> None:
+    """Negative or overflowing illuminance: :class:`SceneDataError` naming the first."""
     bad = arr < 0
     if bad.any():
-        raise SceneDataError(f"{doc.path}: {where}: attribute {attr}: negative illuminance at "
-                             + _first_bad(arr, bad))
+        raise SceneDataError(f"{path}: {where}: attribute {attr}: negative illuminance at "
+                             + _first_bad(arr, bad, row))
     big = arr > MAX_PHOTOMETRIC
     if big.any():
-        raise SceneDataError(f"{doc.path}: {where}: attribute {attr}: illuminance above "
+        raise SceneDataError(f"{path}: {where}: attribute {attr}: illuminance above "
                              f"{MAX_PHOTOMETRIC:g} lux (float32 luminance would overflow) at "
-                             + _first_bad(arr, big))
+                             + _first_bad(arr, big, row))
+
+
+def check_number(path: str, where: str, value: Any, name: str) -> float:
+    """A finite, non-negative material number (kd, ktd, a colour or self-luminance
+    component)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
+            or not math.isfinite(value):
+        raise SceneDataError(f"{path}: {where}: {name} must be a finite number, got {value!r}")
+    if value < 0:
+        raise SceneDataError(f"{path}: {where}: {name} is negative ({plain(value)})")
+    return float(value)
+
+
+def check_self_luminance(path: str, where: str, sl: tuple[float, ...], name: str) -> None:
+    if max(sl) > MAX_PHOTOMETRIC:
+        raise SceneDataError(f"{path}: {where}: {name} {list(sl)} is above "
+                             f"{MAX_PHOTOMETRIC:g} cd/m2 (float32 would overflow)")
 
 
 def _number(doc: _Doc, where: str, value: Any, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise SceneDataError(f"{doc.path}: {where}: {name} must be a finite number, got {value!r}")
-    if value < 0:
-        raise SceneDataError(f"{doc.path}: {where}: {name} is negative ({value})")
-    return float(value)
+    return check_number(str(doc.path), where, value, name)
 
 
 def _materials(doc: _Doc) -> tuple[list[Material], list[int]]:
@@ -190,9 +206,7 @@ def _materials(doc: _Doc) -> tuple[list[Material], list[int]]:
             raise SceneDataError(f"{doc.path}: {where}: extras.self_luminance must be [r, g, b]")
         sl = tuple(_number(doc, where, v, "extras.self_luminance (negative self-luminance)")
                    for v in sl)
-        if max(sl) > MAX_PHOTOMETRIC:
-            raise SceneDataError(f"{doc.path}: {where}: extras.self_luminance {list(sl)} is "
-                                 f"above {MAX_PHOTOMETRIC:g} cd/m2 (float32 would overflow)")
+        check_self_luminance(str(doc.path), where, sl, "extras.self_luminance")
         tex = -1
         bct = pbr.get("baseColorTexture")
         if bct is not None:
@@ -275,15 +289,140 @@ def _camera(doc: _Doc, walked: list[tuple[int, np.ndarray]]) -> Camera | None:
     return None
 
 
+#: the vertex attributes a primitive may carry, by their glTF names (the keys of the
+#: ``data`` of :func:`check_primitive`)
+ATTRIBUTES = ("POSITION", "NORMAL", "TEXCOORD_0", "TEXCOORD_1", "_ILLUMINANCE_POS",
+              "_ILLUMINANCE_NEG")
+_GLTF_LABELS = {n: n for n in ATTRIBUTES}
+
+
+def check_attribute(path: str, where: str, name: str, arr: np.ndarray,
+                    labels: dict[str, str] = _GLTF_LABELS) -> np.ndarray:
+    """One vertex attribute, (V, k), as float64: its component count, NaN/Inf, and for
+    the illuminance negative or overflowing values. labels: how messages name it."""
+    want = 2 if name.startswith("TEXCOORD") else 3
+    if arr.shape[1] != want:
+        raise SceneDataError(f"{path}: {where}: attribute {labels[name]} has "
+                             f"{arr.shape[1]} components, expected {want}")
+    arr = arr.astype(np.float64)
+    check_finite(path, where, labels[name], arr)
+    if name.startswith("_ILLUMINANCE"):
+        check_illuminance(path, where, labels[name], arr)
+    return arr
+
+
+def check_primitive(path: str, where: str, data: dict[str, np.ndarray],
+                    idx: np.ndarray | None, labels: dict[str, str] = _GLTF_LABELS
+                    ) -> np.ndarray:
+    """The triangles (T, 3) int64 of a primitive whose attributes ``data`` (glTF names,
+    already through :func:`check_attribute`) all have one element per vertex; ``idx``:
+    its flat indices (None: not indexed)."""
+    nv = data["POSITION"].shape[0]
+    for name, arr in data.items():
+        if arr.shape[0] != nv:
+            raise SceneDataError(
+                f"{path}: {where}: attribute count mismatch: {labels[name]} has "
+                f"{arr.shape[0]} elements, {labels['POSITION']} has {nv}")
+    if idx is not None:
+        bad = (idx < 0) | (idx >= nv)
+        if bad.any():
+            k = int(np.argmax(bad))
+            raise SceneDataError(f"{path}: {where}: indices: index out of range at "
+                                 f"element {k} (value {int(idx[k])}, {nv} vertices)")
+    else:
+        idx = np.arange(nv, dtype=np.int64)
+    if idx.size % 3:
+        raise SceneDataError(f"{path}: {where}: indices count {idx.size} is not a "
+                             "multiple of 3")
+    return idx.reshape(-1, 3)
+
+
+def place_primitive(data: dict[str, np.ndarray], tri: np.ndarray, m: np.ndarray
+                    ) -> dict[str, np.ndarray]:
+    """A checked primitive in world space (node matrix ``m``) as a triangle soup:
+    ``positions``, ``uv0``, ``uv1`` (T, 3, k) float64, ``e_pos``, ``e_neg`` (T, 3, 3)
+    float32; corners reordered so that NORMAL (when given) is the positive side."""
+    p = data["POSITION"]
+    pw = p @ m[:3, :3].T + m[:3, 3]
+    corners = pw[tri]  # (t,3,3)
+    flip = np.zeros(tri.shape[0], dtype=bool)
+    if np.linalg.det(m[:3, :3]) < 0:
+        flip[:] = True  # a mirroring transform reverses the winding
+    if "NORMAL" in data:
+        nmat = np.linalg.inv(m[:3, :3]).T
+        nw = data["NORMAL"] @ nmat.T
+        vn = nw[tri].sum(axis=1)
+        gn = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        if flip.any():
+            gn = -gn
+        # faces whose winding disagrees with the normals are flipped:
+        # NORMAL defines the positive side
+        flip ^= np.einsum("ij,ij->i", gn, vn) < 0
+    tri_o = tri.copy()
+    tri_o[flip] = tri[flip][:, [0, 2, 1]]
+    t = tri_o.shape[0]
+    zeros2 = np.zeros((t, 3, 2))
+    return {
+        "positions": pw[tri_o],
+        "uv0": data["TEXCOORD_0"][tri_o] if "TEXCOORD_0" in data else zeros2,
+        "uv1": data["TEXCOORD_1"][tri_o] if "TEXCOORD_1" in data else zeros2,
+        "e_pos": data["_ILLUMINANCE_POS"][tri_o].astype(np.float32),
+        "e_neg": (data["_ILLUMINANCE_NEG"][tri_o].astype(np.float32)
+                  if "_ILLUMINANCE_NEG" in data else np.zeros((t, 3, 3), np.float32)),
+    }
+
+
+def assemble_scene(path: str, pieces: list[dict[str, np.ndarray]], mesh_of: list[int],
+                   material_of: list[int], infos: list[MeshInfo] | tuple[MeshInfo, ...],
+                   materials: list[Material] | tuple[Material, ...],
+                   textures: list[Texture] | tuple[Texture, ...], *,
+                   camera: Camera | None = None, skipped: tuple[str, ...] = (),
+                   source_files: tuple[str, ...] = ()) -> Scene:
+    """The Scene of placed primitives (:func:`place_primitive`): ``pieces[i]`` is drawn
+    by mesh ``mesh_of[i]`` with material ``material_of[i]``; counts the degenerate
+    triangles."""
+    if not pieces:
+        raise SceneDataError(f"{path}: the scene has no triangle primitives")
+    positions = np.concatenate([p["positions"] for p in pieces])
+    uv0 = np.concatenate([p["uv0"] for p in pieces])
+    uv1 = np.concatenate([p["uv1"] for p in pieces])
+    e1 = positions[:, 1] - positions[:, 0]
+    e2 = positions[:, 2] - positions[:, 0]
+    a3 = np.linalg.norm(np.cross(e1, e2), axis=1)
+    scale = np.maximum(np.linalg.norm(e1, axis=1), np.linalg.norm(e2, axis=1))
+    deg3 = int(np.count_nonzero(a3 <= 1e-12 * scale * scale))
+
+    def _uv_area(uv: np.ndarray) -> np.ndarray:
+        d1 = uv[:, 1] - uv[:, 0]
+        d2 = uv[:, 2] - uv[:, 0]
+        return np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])
+
+    counts = [p["positions"].shape[0] for p in pieces]
+    mat_arr = np.concatenate([np.full(n, mi, np.int32) for n, mi in zip(counts, material_of)])
+    mesh_arr = np.concatenate([np.full(n, k, np.int32) for n, k in zip(counts, mesh_of)])
+    textured_tri = np.array([m.textured for m in materials], bool)[mat_arr]
+    deg_uv0 = int(np.count_nonzero(textured_tri & (_uv_area(uv0) == 0)))
+    return Scene(
+        path=str(path), positions=positions, uv0=uv0, uv1=uv1,
+        e_pos=np.concatenate([p["e_pos"] for p in pieces]),
+        e_neg=np.concatenate([p["e_neg"] for p in pieces]), material=mat_arr,
+        mesh=mesh_arr, meshes=tuple(infos), materials=tuple(materials),
+        textures=tuple(textures), camera=camera, degenerate_3d=deg3,
+        degenerate_uv0=deg_uv0, skipped_primitives=tuple(skipped),
+        source_files=tuple(source_files))
+
+
 def load_gltf(path: str | os.PathLike) -> Scene:
     """Load and validate a .glb/.gltf scene. See module docstring and SCENE_FORMAT.md."""
     path = Path(path)
     doc = read_container(path)
+    where_file = str(doc.path)
     mats, tex_of = _materials(doc)
     default_mat = None
     walked = _walk_nodes(doc)
 
-    pos_l, uv0_l, uv1_l, ep_l, en_l, mat_l, mesh_l = [], [], [], [], [], [], []
+    pieces: list[dict[str, np.ndarray]] = []
+    material_of: list[int] = []
     infos: list[MeshInfo] = []
     skipped: list[str] = []
     first = 0
@@ -306,41 +445,17 @@ def load_gltf(path: str | os.PathLike) -> Scene:
                 if req not in attrs:
                     raise SceneDataError(f"{doc.path}: {where}: missing attribute {req}")
             data = {}
-            for name in ("POSITION", "NORMAL", "TEXCOORD_0", "TEXCOORD_1", "_ILLUMINANCE_POS",
-                         "_ILLUMINANCE_NEG"):
+            for name in ATTRIBUTES:
                 if name in attrs:
                     arr = _accessor(doc, attrs[name], f"{where}, attribute {name}")
-                    want = 2 if name.startswith("TEXCOORD") else 3
-                    if arr.shape[1] != want:
-                        raise SceneDataError(f"{doc.path}: {where}: attribute {name} has "
-                                             f"{arr.shape[1]} components, expected {want}")
-                    arr = arr.astype(np.float64)
-                    _check_finite(doc, where, name, arr)
-                    if name.startswith("_ILLUMINANCE"):
-                        _check_nonneg(doc, where, name, arr)
-                    data[name] = arr
-            nv = data["POSITION"].shape[0]
-            for name, arr in data.items():
-                if arr.shape[0] != nv:
-                    raise SceneDataError(
-                        f"{doc.path}: {where}: attribute count mismatch: {name} has "
-                        f"{arr.shape[0]} elements, POSITION has {nv}")
+                    data[name] = check_attribute(where_file, where, name, arr)
+            idx = None
             if "indices" in prim:
                 idx = _accessor(doc, prim["indices"], f"{where}, indices")
                 if idx.shape[1] != 1 or idx.dtype.kind not in "ui":
                     raise SceneDataError(f"{doc.path}: {where}: indices must be unsigned SCALAR")
                 idx = idx[:, 0].astype(np.int64)
-                bad = idx >= nv
-                if bad.any():
-                    k = int(np.argmax(bad))
-                    raise SceneDataError(f"{doc.path}: {where}: indices: index out of range at "
-                                         f"element {k} (value {int(idx[k])}, {nv} vertices)")
-            else:
-                idx = np.arange(nv, dtype=np.int64)
-            if idx.size % 3:
-                raise SceneDataError(f"{doc.path}: {where}: indices count {idx.size} is not a "
-                                     "multiple of 3")
-            tri = idx.reshape(-1, 3)
+            tri = check_primitive(where_file, where, data, idx)
             if "material" in prim:
                 mi = prim["material"]
                 doc.get("materials", mi, where)
@@ -355,35 +470,10 @@ def load_gltf(path: str | os.PathLike) -> Scene:
                                      "textured but the primitive has no TEXCOORD_0")
             if tex_of[mi] >= 0:
                 used_tex.setdefault(tex_of[mi], len(used_tex))
-            # --- to world space ---
-            p = data["POSITION"]
-            pw = p @ m[:3, :3].T + m[:3, 3]
-            corners = pw[tri]  # (t,3,3)
-            flip = np.zeros(tri.shape[0], dtype=bool)
-            if np.linalg.det(m[:3, :3]) < 0:
-                flip[:] = True  # a mirroring transform reverses the winding
-            if "NORMAL" in data:
-                nmat = np.linalg.inv(m[:3, :3]).T
-                nw = data["NORMAL"] @ nmat.T
-                vn = nw[tri].sum(axis=1)
-                gn = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-                if flip.any():
-                    gn = -gn
-                # faces whose winding disagrees with the normals are flipped:
-                # NORMAL defines the positive side
-                flip ^= np.einsum("ij,ij->i", gn, vn) < 0
-            tri_o = tri.copy()
-            tri_o[flip] = tri[flip][:, [0, 2, 1]]
-            t = tri_o.shape[0]
-            pos_l.append(pw[tri_o])
-            zeros2 = np.zeros((t, 3, 2))
-            uv0_l.append(data["TEXCOORD_0"][tri_o] if "TEXCOORD_0" in data else zeros2)
-            uv1_l.append(data["TEXCOORD_1"][tri_o] if "TEXCOORD_1" in data else zeros2)
-            ep_l.append(data["_ILLUMINANCE_POS"][tri_o].astype(np.float32))
-            en_l.append(data["_ILLUMINANCE_NEG"][tri_o].astype(np.float32)
-                        if "_ILLUMINANCE_NEG" in data else np.zeros((t, 3, 3), np.float32))
-            mat_l.append(np.full(t, mi, np.int32))
-            mesh_l.append(np.full(t, len(infos), np.int32))
+            piece = place_primitive(data, tri, m)  # to world space
+            t = piece["positions"].shape[0]
+            pieces.append(piece)
+            material_of.append(mi)
             nname = node.get("name")
             infos.append(MeshInfo(
                 name=str(nname or mname), mesh_index=mesh_i, primitive_index=pi, node_index=ni,
@@ -403,27 +493,6 @@ def load_gltf(path: str | os.PathLike) -> Scene:
                      self_luminance=mm.self_luminance,
                      texture=remap.get(tex_of[i]) if tex_of[i] >= 0 else None,
                      double_sided=mm.double_sided) for i, mm in enumerate(mats)]
-    positions = np.concatenate(pos_l)
-    uv0 = np.concatenate(uv0_l)
-    uv1 = np.concatenate(uv1_l)
-    e1 = positions[:, 1] - positions[:, 0]
-    e2 = positions[:, 2] - positions[:, 0]
-    a3 = np.linalg.norm(np.cross(e1, e2), axis=1)
-    scale = np.maximum(np.linalg.norm(e1, axis=1), np.linalg.norm(e2, axis=1))
-    deg3 = int(np.count_nonzero(a3 <= 1e-12 * scale * scale))
-
-    def _uv_area(uv: np.ndarray) -> np.ndarray:
-        d1 = uv[:, 1] - uv[:, 0]
-        d2 = uv[:, 2] - uv[:, 0]
-        return np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])
-
-    mat_arr = np.concatenate(mat_l)
-    textured_tri = np.array([mats[i].textured for i in range(len(mats))], bool)[mat_arr]
-    deg_uv0 = int(np.count_nonzero(textured_tri & (_uv_area(uv0) == 0)))
-    return Scene(
-        path=str(path), positions=positions, uv0=uv0, uv1=uv1,
-        e_pos=np.concatenate(ep_l), e_neg=np.concatenate(en_l), material=mat_arr,
-        mesh=np.concatenate(mesh_l), meshes=tuple(infos), materials=tuple(mats),
-        textures=tuple(textures), camera=_camera(doc, walked), degenerate_3d=deg3,
-        degenerate_uv0=deg_uv0, skipped_primitives=tuple(skipped),
-        source_files=tuple(dict.fromkeys(doc.files)))
+    return assemble_scene(where_file, pieces, list(range(len(infos))), material_of, infos,
+                          mats, textures, camera=_camera(doc, walked), skipped=tuple(skipped),
+                          source_files=tuple(dict.fromkeys(doc.files)))

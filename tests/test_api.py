@@ -1,0 +1,315 @@
+"""The Python API (README, "Python API"): ``gpubake.bake(scene, outdir, **options)`` and
+scenes from arrays (``gpubake.Scene.from_arrays`` / ``from_meshes``).
+
+A scene from arrays is the scene the loader makes of the same data written to a .glb
+(by ``gpubake.synth``): same arrays, same materials and textures, and baked, the same
+atlas and output bytes. Bad arrays fail as strictly as the loader (mesh, attribute,
+first bad element); options by keyword go through the one options layer.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import gpubake
+from gpubake.exchange.gltf import load_gltf
+from gpubake.synth import MaterialSpec, MeshSpec, SceneSpec, TextureSpec, quad_grid, write_scene
+
+ROOT = Path(__file__).resolve().parent.parent
+FAST = dict(atlas_size=256, texel_size=0.05, quiet=True)
+
+
+# ---------------------------------------------------------------- a small scene, two ways
+def _data():
+    """Two meshes, two materials (one textured, one two-sided, transmissive and
+    self-luminous); float32-exact values, so that the .glb holds them exactly."""
+    rng = np.random.default_rng(7)
+    pa, ta = quad_grid(3, 2, size=(1.5, 1.0))  # z = 0, facing +z
+    ea = rng.uniform(10, 500, (len(pa), 3)).astype(np.float32).astype(np.float64)
+    uva = pa[:, :2] * 2.0  # the texture tiles twice per metre
+    pb, tb = quad_grid(2, 2, size=(1.0, 1.0), origin=(0.0, 0.0, 0.5))
+    pb = pb[:, [2, 0, 1]]  # a wall at x = 0.5 facing +x
+    tb = tb.copy()
+    tb[0] = tb[0, [0, 2, 1]]  # one triangle wound the other way: the normals decide
+    nb = np.tile([1.0, 0.0, 0.0], (len(pb), 1))
+    eb = rng.uniform(0, 200, (len(pb), 3)).astype(np.float32).astype(np.float64)
+    enb = rng.uniform(0, 50, (len(pb), 3)).astype(np.float32).astype(np.float64)
+    tex = rng.integers(0, 256, (8, 8, 3), dtype=np.uint8)
+    return dict(pa=pa, ta=ta, ea=ea, uva=uva, pb=pb, tb=tb, nb=nb, eb=eb, enb=enb, tex=tex)
+
+
+def _scene(d) -> gpubake.Scene:
+    floor = gpubake.Material(name="floor", color=(1.0, 0.75, 0.5), kd=0.75, texture=d["tex"])
+    shade = gpubake.Material(name="shade", color=(0.875, 0.75, 0.625), kd=0.5, ktd=0.25,
+                             self_luminance=(2.0, 2.0, 1.5))  # double-sided: it has E-
+    return gpubake.Scene.from_meshes([
+        gpubake.Mesh(positions=d["pa"], indices=d["ta"], illuminance_pos=d["ea"], uv0=d["uva"],
+                     material=floor, name="floor"),
+        gpubake.Mesh(positions=d["pb"], indices=d["tb"], illuminance_pos=d["eb"],
+                     illuminance_neg=d["enb"], normals=d["nb"], material=shade, name="shade"),
+    ])
+
+
+def _glb(d, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    spec = SceneSpec(
+        meshes=[MeshSpec(d["pa"], d["ta"], d["ea"], uv0=d["uva"], material=0, name="floor"),
+                MeshSpec(d["pb"], d["tb"], d["eb"], e_neg=d["enb"], normals=d["nb"], material=1,
+                         name="shade")],
+        materials=[MaterialSpec("floor", (1.0, 0.75, 0.5), kd=0.75, texture=0,
+                                double_sided=False),
+                   MaterialSpec("shade", (0.875, 0.75, 0.625), kd=0.5, ktd=0.25,
+                                self_luminance=(2.0, 2.0, 1.5), double_sided=True)],
+        textures=[TextureSpec(d["tex"])])
+    return write_scene(path, spec)
+
+
+def test_scene_from_arrays_is_the_loaded_scene(tmp_path):
+    d = _data()
+    a = _scene(d)
+    b = load_gltf(_glb(d, tmp_path / "scene.glb"))
+    assert isinstance(a, gpubake.Scene) and a.in_memory and not b.in_memory
+    for f in ("positions", "uv0", "uv1", "e_pos", "e_neg", "material", "mesh"):
+        x, y = getattr(a, f), getattr(b, f)
+        assert x.dtype == y.dtype and np.array_equal(x, y), f
+    assert a.materials == b.materials and a.meshes == b.meshes
+    assert [t.size for t in a.textures] == [t.size for t in b.textures] == [(8, 8)]
+    assert np.array_equal(a.textures[0].pixels, b.textures[0].pixels)  # sRGB decoded alike
+    assert (a.degenerate_3d, a.degenerate_uv0) == (b.degenerate_3d, b.degenerate_uv0)
+    assert a.source_files == ()
+    # the one-mesh form
+    one = gpubake.Scene.from_arrays(positions=d["pa"], indices=d["ta"], illuminance_pos=d["ea"])
+    assert one.triangle_count == len(d["ta"]) and one.materials[0].name == "default"
+    assert gpubake.Scene.from_file(tmp_path / "scene.glb").triangle_count == b.triangle_count
+
+
+def _shape(o):
+    """A report's shape: its keys, nested (lists by their first element)."""
+    if isinstance(o, dict):
+        return {k: _shape(v) for k, v in o.items()}
+    if isinstance(o, list):
+        return [_shape(o[0])] if o and isinstance(o[0], (dict, list)) else []
+    return None
+
+
+def test_report_of_arrays_has_the_shape_of_a_file_bake(tmp_path):
+    """The float64 reference backend (no GL): same report keys; the input says arrays."""
+    d = _data()
+    glb = _glb(d, tmp_path / "in" / "scene.glb")
+    ra = gpubake.bake(_scene(d), tmp_path / "a", backend="reference", **FAST)
+    rb = gpubake.bake(glb, tmp_path / "b", backend="reference", **FAST)
+    assert _shape(ra) == _shape(rb)
+    assert (ra["input"]["source"], ra["input"]["file"]) == ("arrays", None)
+    assert (rb["input"]["source"], rb["input"]["file"]) == ("file", str(glb))
+    assert json.loads((tmp_path / "a" / "report.json").read_text())["input"]["source"] == "arrays"
+    assert ra["outputs"] == ["scene.wrl"] == rb["outputs"]
+    for f in ra["atlases"]["files"]:
+        assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
+
+
+@pytest.mark.gl
+def test_arrays_bake_the_same_bytes_as_the_glb(tmp_path, gl_ctx):
+    d = _data()
+    glb = _glb(d, tmp_path / "in" / "scene.glb")
+    opts = dict(FAST, format=("vrml", "gltf", "x3d"), hdr=True)
+    ra = gpubake.bake(_scene(d), tmp_path / "a", **opts)
+    rb = gpubake.bake(glb, tmp_path / "b", **opts)
+    assert ra["atlases"]["files"] and ra["atlases"]["files"] == rb["atlases"]["files"]
+    assert ra["layout"]["back_faces"] > 0  # the shade's negative side is baked
+    names = ra["atlases"]["files"] + ra["outputs"]
+    assert names == rb["atlases"]["files"] + rb["outputs"]
+    for f in names:
+        assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
+    # the float pages: the same pixels (an EXR header may hold the time it was written)
+    import OpenImageIO as oiio
+
+    assert ra["atlases"]["hdr_files"] == rb["atlases"]["hdr_files"] != []
+    for f in ra["atlases"]["hdr_files"]:
+        pa, pb = (oiio.ImageBuf(str(tmp_path / o / f)).get_pixels(oiio.FLOAT) for o in "ab")
+        assert pa.shape == pb.shape and np.array_equal(pa, pb), f
+
+
+# ---------------------------------------------------------------- bad arrays
+def _base():
+    pos, tri = quad_grid(2, 1)
+    return dict(positions=pos, indices=tri, illuminance_pos=np.full((len(pos), 3), 100.0))
+
+
+def _fails(exc, match, **changes):
+    kw = {**_base(), **changes}
+    with pytest.raises(exc, match=match):
+        gpubake.Scene.from_arrays(**kw, name="wall")
+
+
+def test_bad_arrays_name_mesh_attribute_and_element():
+    b = _base()
+    nv = len(b["positions"])
+    p = b["positions"].copy()
+    p[4, 2] = np.nan
+    _fails(gpubake.SceneDataError, r"^<arrays>: mesh 'wall' \(index 0\): attribute positions: "
+           r"NaN/Inf at element 4 \(component 2, value nan\)$", positions=p)
+    e = b["illuminance_pos"].copy()
+    e[3, 1] = -2
+    _fails(gpubake.SceneDataError, r"mesh 'wall' \(index 0\): attribute illuminance_pos: "
+           r"negative illuminance at element 3 \(component 1, value -2\)", illuminance_pos=e)
+    _fails(gpubake.SceneDataError, r"attribute illuminance_neg: illuminance above 1e\+18 lux",
+           illuminance_neg=np.full((nv, 3), 1e20))
+    t = b["indices"].copy()
+    t[1, 2] = nv
+    _fails(gpubake.SceneDataError, rf"indices: index out of range at element 5 \(value {nv}, "
+           rf"{nv} vertices\)", indices=t)
+    t[1, 2] = -1
+    _fails(gpubake.SceneDataError, r"index out of range at element 5 \(value -1", indices=t)
+    _fails(gpubake.SceneDataError, r"attribute count mismatch: illuminance_pos has 5 elements, "
+           rf"positions has {nv}", illuminance_pos=b["illuminance_pos"][:5])
+    _fails(gpubake.SceneDataError, r"attribute normals has 2 components, expected 3",
+           normals=np.zeros((nv, 2)))
+    _fails(gpubake.SceneDataError, r"attribute uv0 must be a \(V, 2\) array, got shape \(12,\)",
+           uv0=np.zeros(2 * nv))
+    _fails(gpubake.SceneDataError, r"indices must be integers, got an array of float64",
+           indices=b["indices"].astype(float))
+    _fails(gpubake.SceneDataError, r"indices count 5 is not a multiple of 3",
+           indices=b["indices"].reshape(-1)[:5])
+    _fails(gpubake.SceneDataError, r"attribute positions: expected numbers",
+           positions=np.array([["a", "b", "c"]] * nv))
+    _fails(gpubake.SceneDataError, r"missing attribute illuminance_pos", illuminance_pos=None)
+
+
+def test_bad_materials_and_textures(tmp_path):
+    uv = np.zeros((len(_base()["positions"]), 2))
+
+    def mat(**kw):
+        return gpubake.Material(name="m", **kw)
+
+    _fails(gpubake.SceneDataError, r"^<arrays>: material 0 \('m'\): kd is negative \(-0.5\)$",
+           material=mat(kd=-0.5))
+    _fails(gpubake.SceneDataError, r"self_luminance must be a finite number, got nan",
+           material=mat(self_luminance=(1, float("nan"), 0)))
+    _fails(gpubake.SceneDataError, r"color must be \[r, g, b\]", material=mat(color=(1, 1)))
+    _fails(gpubake.SceneDataError, r"wrap 'tile' is not one of repeat, clamp, mirror",
+           material=mat(wrap="tile"))
+    _fails(gpubake.SceneDataError, r"mesh 'wall' \(index 0\): material 0 \('m'\) is textured "
+           "but the mesh has no uv0", material=mat(texture=np.zeros((2, 2, 3), np.uint8)))
+    _fails(gpubake.SceneDataError, r"texture must be an \(H, W, 3\) array of pixels, got shape "
+           r"\(2, 2, 2\)", uv0=uv, material=mat(texture=np.zeros((2, 2, 2))))
+    bad = np.ones((2, 3, 3), np.float32)
+    bad[1, 2, 0] = -1
+    _fails(gpubake.SceneDataError, r"texture has a NaN/Inf or negative value at row 1, column 2",
+           uv0=uv, material=mat(texture=bad))
+    _fails(gpubake.SceneDataError, r"pixels must be uint8 or uint16 \(sRGB\) or float", uv0=uv,
+           material=mat(texture=np.zeros((2, 2, 3), np.int64)))
+    _fails(gpubake.SceneReferenceError, r"texture .*missing.png: No such file", uv0=uv,
+           material=mat(texture=tmp_path / "missing.png"))
+    (tmp_path / "notimage.png").write_bytes(b"hello")
+    _fails(gpubake.SceneFileError, r"notimage.png: cannot decode image", uv0=uv,
+           material=mat(texture=tmp_path / "notimage.png"))
+    with pytest.raises(TypeError, match="not a gpubake.Mesh"):
+        gpubake.Scene.from_meshes([_base()])
+    with pytest.raises(gpubake.SceneDataError, match="no meshes"):
+        gpubake.Scene.from_meshes([])
+
+
+def test_texture_files_and_arrays_decode_alike(tmp_path):
+    """A texture path is decoded as the loader decodes an image; an 8-bit array as
+    the same PNG would be; the file is an input the output folder may not hold."""
+    from gpubake.exchange.images import write_image
+
+    px = np.random.default_rng(3).integers(0, 256, (5, 7, 3), dtype=np.uint8)
+    write_image(str(tmp_path / "t.png"), px)
+    b = _base()
+    uv = np.zeros((len(b["positions"]), 2))
+    s1 = gpubake.Scene.from_arrays(**b, uv0=uv, material=gpubake.Material(texture=px))
+    m2 = gpubake.Material(texture=tmp_path / "t.png", wrap=("clamp", "mirror"))
+    s2 = gpubake.Scene.from_arrays(**b, uv0=uv, material=m2)
+    assert np.array_equal(s1.textures[0].pixels, s2.textures[0].pixels)
+    assert (s2.textures[0].wrap_s, s2.textures[0].wrap_t) == (33071, 33648)
+    assert s2.source_files == (str(tmp_path / "t.png"),)
+    with pytest.raises(gpubake.OptionError, match="an input of this bake"):
+        gpubake.bake(s2, tmp_path, quiet=True)
+
+
+# ---------------------------------------------------------------- options by keyword
+def test_options_by_keyword_are_checked_before_any_work(tmp_path):
+    scene = gpubake.Scene.from_arrays(**_base())
+    out = tmp_path / "out"
+    with pytest.raises(gpubake.OptionError, match=r"^unknown option 'atlas_sise'; known: "):
+        gpubake.bake(scene, out, atlas_sise=512)
+    with pytest.raises(gpubake.OptionError, match=r"^atlas_size must be >= 16 and <= 16384, "
+                                                  "got 3$"):
+        gpubake.bake(scene, out, atlas_size=3)
+    with pytest.raises(gpubake.OptionError, match=r"^key: not a parameter of tonemap drago"):
+        gpubake.bake(scene, out, tonemap="drago", key=0.3)
+    with pytest.raises(gpubake.OptionError, match=r"^format: unknown format 'obj'"):
+        gpubake.bake(scene, out, format="vrml,obj")
+    with pytest.raises(gpubake.OptionError, match=r"^gzip applies to VRML output"):
+        gpubake.bake(scene, out, format=["gltf"], gzip=True)
+    with pytest.raises(TypeError, match="scene must be a path or a gpubake.Scene"):
+        gpubake.bake(np.zeros(3), out)
+    assert not out.exists()
+
+
+# ---------------------------------------------------------------- the package surface
+def test_import_gpubake_is_light_and_gl_free():
+    """``import gpubake`` loads nothing heavy; every API name resolves where moderngl
+    cannot even be imported (the GL backend opens a context only when a bake runs)."""
+    code = ("import sys, gpubake; "
+            "heavy = sorted(m for m in ('numpy', 'moderngl', 'OpenImageIO', 'trimesh', "
+            "'xatlas', 'scipy', 'gpubake.pipeline', 'gpubake.exchange') if m in sys.modules); "
+            "assert not heavy, heavy")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    code = ("import sys; sys.modules['moderngl'] = None; import gpubake; "
+            "names = {n: getattr(gpubake, n) for n in gpubake.__all__}; "
+            "assert not [m for m in sys.modules if m.startswith('gpubake.gl')]; "
+            "print(len(names))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert int(r.stdout) == len(gpubake.__all__)
+
+
+def test_all_and_typed_marker():
+    assert {"bake", "Scene", "Mesh", "Material", "Camera", "BakeOptions", "build_options",
+            "GpubakeError", "OptionError", "SceneDataError", "__version__"} <= set(gpubake.__all__)
+    assert set(gpubake.__all__) <= set(dir(gpubake))
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        gpubake.nope  # noqa: B018
+    assert (ROOT / "gpubake" / "py.typed").is_file()
+    data = (ROOT / "pyproject.toml").read_text().split("[tool.setuptools.package-data]")[1]
+    assert re.search(r'^"gpubake" = \["py.typed"\]', data.split("\n[")[0], re.M)
+    r = subprocess.run([sys.executable, "-m", "gpubake", "--version"], capture_output=True,
+                       text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 0 and r.stdout.strip() == f"gpubake {gpubake.__version__}"
+
+
+# ---------------------------------------------------------------- README's example
+def readme_example() -> str:
+    text = (ROOT / "README.md").read_text()
+    section = text.split("\n## Python API\n", 1)[1].split("\n## ", 1)[0]
+    blocks = re.findall(r"```python\n(.*?)```", section, flags=re.S)
+    assert blocks, "README's Python API section has no ```python block"
+    return blocks[0]
+
+
+@pytest.mark.gl
+def test_readme_example_runs(tmp_path, gl_ctx):
+    code = readme_example()
+    assert 10 <= len(code.strip().splitlines()) <= 25
+    # run as a script file without a __main__ guard, as a user would copy it: the
+    # layout's spawned xatlas helpers must not run it again (box projection fallback)
+    (tmp_path / "example.py").write_text(code)
+    r = subprocess.run([sys.executable, "example.py"], capture_output=True, text=True,
+                       timeout=300, cwd=tmp_path)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "Traceback" not in r.stderr, r.stderr
+    rep = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert rep["input"]["source"] == "arrays" and rep["atlases"]["count"] >= 1
+    assert rep["layout"]["warnings"] == []
+    for f in rep["outputs"] + rep["atlases"]["files"]:
+        assert (tmp_path / "out" / f).is_file(), f
