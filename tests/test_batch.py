@@ -6,7 +6,6 @@ from __future__ import annotations
 import csv
 import json
 import os
-import time
 from pathlib import Path
 
 import numpy as np
@@ -57,7 +56,7 @@ def scenes(tmp_path: Path) -> Path:
 
 @pytest.mark.gl
 def test_folder_batch_bad_scenes_fail_alone_then_skip_and_force(scenes, tmp_path, capsys,
-                                                                gl_ctx):
+                                                                gl_ctx, monkeypatch):
     out = tmp_path / "out"
     rc = main(["batch", str(scenes), "-o", str(out), *FAST])
     assert rc == 1  # some scene failed
@@ -79,11 +78,22 @@ def test_folder_batch_bad_scenes_fail_alone_then_skip_and_force(scenes, tmp_path
         assert rows[scene]["timings_s"]["total"] > 0
     assert not (out / "corrupt").exists() and not (out / "escape").exists()
 
-    # unchanged: skipped (fast: no bake)
+    # unchanged: skipped, i.e. not baked at all (counted, not timed): only the scene that
+    # failed in its bake is tried again (corrupt.glb fails before, in the plan)
+    import gpubake.pipeline
+
+    baked = []
+    real_bake = gpubake.pipeline.bake
+
+    def counting_bake(scene, *args, **kwargs):
+        baked.append(Path(scene).name)
+        return real_bake(scene, *args, **kwargs)
+
     mtime = (out / "a" / "report.json").stat().st_mtime_ns
-    t = time.perf_counter()
-    assert main(["batch", str(scenes), "-o", str(out), *FAST, "-q"]) == 1
-    assert time.perf_counter() - t < 5
+    with monkeypatch.context() as m:
+        m.setattr(gpubake.pipeline, "bake", counting_bake)
+        assert main(["batch", str(scenes), "-o", str(out), *FAST, "-q"]) == 1
+    assert baked == ["escape.gltf"], baked
     rows = batch_json(out / "batch.json")
     assert rows["a.glb"]["status"] == "skipped" and rows["b.gltf"]["status"] == "skipped"
     assert (out / "a" / "report.json").stat().st_mtime_ns == mtime
@@ -210,7 +220,7 @@ def test_input_hash_covers_files_options_and_tables(tmp_path):
     assert input_hash(s, BakeOptions(false_color=str(table)))[0] != ht
 
 
-def test_preflight_counts_instances_without_walking_them(tmp_path):
+def test_preflight_counts_instances_without_walking_them(tmp_path, monkeypatch):
     s = make_scene(tmp_path / "s.gltf")  # 18 triangles
     assert preflight(s).triangles == 18
     doc = json.loads(s.read_text())
@@ -218,9 +228,25 @@ def test_preflight_counts_instances_without_walking_them(tmp_path):
     doc["nodes"] = [{"children": [i + 1, i + 1]} for i in range(40)] + [{"mesh": 0}]
     doc["scenes"] = [{"nodes": [0]}]
     (tmp_path / "dag.gltf").write_text(json.dumps(doc))
-    t = time.perf_counter()
-    assert preflight(tmp_path / "dag.gltf").triangles == 18 * 2 ** 40
-    assert time.perf_counter() - t < 1
+    # counted, not timed: every node is weighed once (41), not once per instance (2^41);
+    # a walk fails here at the 42nd weighing instead of running for days
+    import gpubake.exchange.preflight as pf_mod
+
+    weighed = []
+    real_count = pf_mod.count_paths
+
+    def count_paths(c, roots, weight=None):
+        def w(node):
+            weighed.append(node)
+            assert len(weighed) <= len(doc["nodes"]), "the node graph is walked, not counted"
+            return weight(node)
+
+        return real_count(c, roots, w)
+
+    with monkeypatch.context() as m:
+        m.setattr(pf_mod, "count_paths", count_paths)
+        assert preflight(tmp_path / "dag.gltf").triangles == 18 * 2 ** 40
+    assert len(weighed) == len(doc["nodes"]) == 41
     doc["buffers"][0]["uri"] = "/etc/passwd"
     (tmp_path / "abs.gltf").write_text(json.dumps(doc))
     with pytest.raises(SceneReferenceError, match="absolute"):

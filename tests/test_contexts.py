@@ -47,7 +47,13 @@ def test_egl_and_osmesa_bake_the_same_bytes(tmp_path):
             pytest.skip(f"OSMesa unavailable (apt-get install libosmesa6): {r.stderr}")
         assert r.returncode == 0, r.stderr  # in CI, a missing OSMesa fails (exit 6)
         rep = json.loads((out / "report.json").read_text())
-        assert rep["renderer"], rep  # the renderer the bake ran on is named
+        # the renderer the bake ran on is named: the one a session of that backend names
+        # in this process (GL_RENDERER and GL_VERSION; on a GPU machine EGL names the GPU)
+        s = _session(backend)
+        try:
+            assert rep["renderer"] == s.renderer and s.renderer.strip(), (rep, s.renderer)
+        finally:
+            s.release()
         outs[backend] = out
     for f in ("atlas_000.png", "q.wrl"):
         assert (outs["egl"] / f).read_bytes() == (outs["osmesa"] / f).read_bytes()

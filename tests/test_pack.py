@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 
@@ -234,7 +232,7 @@ def test_density_vs_rectpack(seed, page_size, big):
     pk = pack_rects(w, h, page_size, p, a, shrink_last=False)
     check_packing(pk, w, h, page_size)
     cw, ch, region = cells(w, h, page_size, p, a)
-    best = None
+    best = None  # (pages, -fill of its full pages, fill per page) of the better rectpack
     for algo in (rp.GuillotineBssfSas, rp.MaxRectsBssf):
         packer = rp.newPacker(
             mode=rp.PackingMode.Offline,
@@ -248,20 +246,56 @@ def test_density_vs_rectpack(seed, page_size, big):
         packer.add_bin(region, region, count=float("inf"))
         packer.pack()
         assert sum(len(b) for b in packer) == len(w)
-        npages = len(packer)
-        best = npages if best is None else min(best, npages)
-    assert pk.page_count <= best
+        fill = np.array([sum(r.width * r.height for r in b) for b in packer]) / region**2
+        cand = (len(fill), -fill[:-1].mean(), fill)
+        best = cand if best is None or cand[:2] < best[:2] else best
+    npages, _, rp_fill = best
+    assert pk.page_count <= npages
+    # "as full": the full pages (all but the last) hold as much of the cells as rectpack's
+    # do -- on average and page by page -- to 0.5 % of a page (measured: within 0.25 %;
+    # pages ours fill less on some seeds, more on others)
+    fill = np.bincount(pk.page, weights=cw * ch, minlength=pk.page_count) / region**2
+    assert fill[:-1].mean() >= rp_fill[:-1].mean() - 0.005, (fill, rp_fill)
+    assert fill[:-1].min() >= rp_fill[:-1].min() - 0.005, (fill, rp_fill)
 
 
-def test_100k_rects():
-    w, h = chart_sizes(100_000, seed=7)
-    t0 = time.perf_counter()
+def test_100k_rects(monkeypatch):
+    """100,000 rectangles: valid, near the area bound, and the work stays linear-ish --
+    counted, not timed (a loaded 2-core machine; the time is bench/bench_pack.py's, < 3 s
+    here): one packing pass (one sort order above MULTI_ORDER_MAX), each page offering
+    each still unplaced size group at most once, and cells placed in runs of equal cells
+    (skyline / waste-map calls), not one at a time."""
+    import gpubake.pack as P
+
+    calls = {"place": 0, "runs": 0}
+    passes: list[int] = []  # cells of each packing pass
+
+    def counted(key, fn):
+        def wrapper(*args, **kwargs):
+            calls[key] += 1
+            return fn(*args, **kwargs)
+
+        return wrapper
+
+    def pack_cells(cw, *args):
+        passes.append(cw.shape[0])
+        return real_pack(cw, *args)
+
+    real_pack = P._pack_cells
+    monkeypatch.setattr(P, "_pack_cells", pack_cells)
+    monkeypatch.setattr(P._Page, "place", counted("place", P._Page.place))
+    monkeypatch.setattr(P._Page, "_sky_place", counted("runs", P._Page._sky_place))
+    monkeypatch.setattr(P._Page, "_take_free", counted("runs", P._Page._take_free))
+    n = 100_000
+    w, h = chart_sizes(n, seed=7)
     pk = pack_rects(w, h, 2048, 2, 4)
-    elapsed = time.perf_counter() - t0
-    # target is < 3 s on 2 cores (bench/bench_pack.py); this only guards against
-    # an accidental change of complexity
-    assert elapsed < 30.0
     q = pk.page_count
-    check_packing(pk, w, h, 2048, overlap_pages=sorted({0, q // 2, q - 2, q - 1}))
     cw, ch, region = cells(w, h, 2048, 2, 4)
+    groups = len(set(zip((cw // 4).tolist(), (ch // 4).tolist())))  # equal cells (grid units)
+    # measured: 1 pass, 277,139 place calls (bound 131 pages x 3,404 groups = 445,924),
+    # 8,945 runs for 100,000 cells; shrinking the last page may re-pack only its cells
+    assert passes[0] == n and set(passes[1:]) <= {int((pk.page == q - 1).sum())}, passes
+    assert calls["place"] <= groups * q, (calls, groups, q)
+    assert calls["runs"] <= n // 4, calls
+    check_packing(pk, w, h, 2048, overlap_pages=sorted({0, q // 2, q - 2, q - 1}))
     assert q <= int(np.ceil((cw * ch).sum() / region**2)) + 1

@@ -11,11 +11,47 @@ import numpy as np
 import pytest
 
 from gpubake.cli import main
+from gpubake.synth import MaterialSpec, MeshSpec, SceneSpec, TextureSpec, quad_grid, write_scene
 from gpubake.tolerances import TOL
 
 pytestmark = pytest.mark.gl
 
 FAST = ["--atlas-size", "1024", "--texel-size", "0.05", "-q"]
+# a small two-sided, transmissive, textured grid baked without minimisation: the same
+# layout whatever the backend or the lighting scale, so pages compare texel by texel
+GRID = ["--atlas-size", "256", "--texel-size", "0.02", "--max-error", "0", "--hdr", "-q"]
+
+
+def lit_grid(path, scale: float = 1.0):
+    """A 1 m grid lit over three decades on each side, kd 0.6 / ktd 0.3, a tiled texture."""
+    rng = np.random.default_rng(5)
+    pos, tri = quad_grid(4, 4, (1.0, 1.0))
+    e = 10.0 ** rng.uniform(0, 3, pos.shape)
+    en = 10.0 ** rng.uniform(0, 3, pos.shape)
+    tex = TextureSpec(rng.integers(64, 256, (8, 8, 3)).astype(np.uint8))
+    return write_scene(path, SceneSpec(
+        meshes=[MeshSpec(pos, tri, scale * e, e_neg=scale * en, uv0=2.0 * pos[:, :2],
+                         uv1=pos[:, :2].copy(), name="q")],
+        materials=[MaterialSpec("m", kd=0.6, ktd=0.3, texture=0)], textures=[tex]))
+
+
+def read_exr(path) -> np.ndarray:
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(str(path))
+    assert inp is not None, oiio.geterror()
+    try:
+        return np.asarray(inp.read_image(0, 0, 0, 4, oiio.FLOAT))
+    finally:
+        inp.close()
+
+
+def rel_error(got: np.ndarray, want: np.ndarray) -> np.ndarray:
+    """Per texel, as the check block measures it (gpubake.tolerances): the largest channel
+    difference relative to the texel's largest channel, floored at TOL.rel_floor of the
+    page's largest value."""
+    floor = TOL.rel_floor * float(want.max(initial=0.0))
+    return np.abs(got - want).max(axis=-1) / np.maximum(want.max(axis=-1), max(floor, 1e-30))
 
 
 @pytest.fixture(scope="module")
@@ -40,13 +76,15 @@ def test_room_gpu_matches_reference(room_bake):
     assert c["tie_texels"] <= 1e-3 * n and c["tie_rel_error_max"] <= TOL.tie_rel_max, c
 
 
-def test_room_report(room_bake):
+def test_room_report(room_bake, gl_session):
     out, rep = room_bake
     inp = rep["input"]
     assert (inp["triangles"], inp["meshes"], inp["materials"]) == (9324, 21, 7)
     for k in ("load", "layout", "bake", "color", "pack", "export", "total"):
         assert rep["timings_s"][k] >= 0
-    assert "llvmpipe" in rep["renderer"] or rep["renderer"]
+    # the renderer of the context the bake ran on, as this process's own session names it
+    # (GL_RENDERER and GL_VERSION: llvmpipe here, the GPU's name on a GPU machine)
+    assert rep["renderer"] == gl_session.renderer and rep["renderer"].strip(), rep["renderer"]
     at = rep["atlases"]
     assert at["count"] == len(at["files"]) == len(at["hdr_files"])
     assert 0.3 < at["utilisation_overall"] <= 1
@@ -63,14 +101,16 @@ def test_room_report(room_bake):
         assert (out / f).is_file(), f
 
 
-def test_hdr_pages_hold_linear_luminance(room_bake):
+def test_hdr_pages_hold_linear_luminance(room_bake, tmp_path):
+    """The EXR pages hold L itself (cd/m^2, before any tone mapping): the room's are
+    finite, non-negative, page-sized with a 0/1 coverage alpha; and L is linear in the
+    illuminance: the grid lit x3 gives x3 pages, texel by texel (a tone-mapped or
+    gamma-encoded page would not scale)."""
+    out, rep = room_bake
     import OpenImageIO as oiio
 
-    out, rep = room_bake
     for png, exr in zip(rep["atlases"]["files"], rep["atlases"]["hdr_files"]):
-        a = oiio.ImageInput.open(str(out / exr))
-        px = a.read_image(0, 0, 0, 4, oiio.FLOAT)
-        a.close()
+        px = read_exr(out / exr)
         b = oiio.ImageInput.open(str(out / png))
         spec = b.spec()
         b.close()
@@ -78,6 +118,27 @@ def test_hdr_pages_hold_linear_luminance(room_bake):
         assert np.isfinite(px).all() and (px >= 0).all()
         cov = px[:, :, 3]
         assert set(np.unique(cov)) <= {0.0, 1.0} and cov.sum() > 0
+
+    k = 3.0
+    pages = {}
+    for scale in (1.0, k):
+        o = tmp_path / f"x{scale:g}"
+        assert main(["bake", str(lit_grid(tmp_path / f"g{scale:g}.glb", scale)), "-o", str(o),
+                     *GRID]) == 0
+        r = json.loads((o / "report.json").read_text())
+        pages[scale] = [read_exr(o / f) for f in r["atlases"]["hdr_files"]]
+    assert len(pages[1.0]) == len(pages[k]) >= 1
+    for a, b in zip(pages[1.0], pages[k]):
+        assert a.shape == b.shape
+        np.testing.assert_array_equal(a[:, :, 3], b[:, :, 3])  # the same texels
+        cov = a[:, :, 3] > 0
+        assert cov.sum() > 1000 and (a[:, :, :3][cov] > 0).all()
+        # the two bakes do the same float32 arithmetic on inputs a factor k apart (each
+        # also rounded to float32 once in the glTF): a few roundings of 6e-8 apart per
+        # texel, inside TOL.rel_p999 (1e-5, the budget of ~10 roundings) at every texel,
+        # gutter included; L^1.01 would be 3^0.01 - 1 = 1.1e-2 off
+        rel = rel_error(b[:, :, :3], k * a[:, :, :3])
+        assert rel.max() <= TOL.rel_p999, rel.max()
 
 
 def test_vrml_parses_in_tovrmlx3d(room_bake):
@@ -143,18 +204,31 @@ def test_bad_false_colour_table_fails_before_work(tmp_path, room_path, capsys):
 
 
 def test_reference_backend_bakes(tmp_path):
-    """--backend reference runs the whole pipeline without the GPU bake."""
-    from gpubake.synth import MaterialSpec, MeshSpec, SceneSpec, quad_grid, write_scene
-
-    pos, tri = quad_grid(4, 4, (1.0, 1.0))
-    e = np.stack([pos[:, 0] * 100, pos[:, 1] * 100, np.full(len(pos), 50.0)], axis=1)
-    scene = write_scene(tmp_path / "q.glb", SceneSpec(
-        meshes=[MeshSpec(pos, tri, e, name="q")], materials=[MaterialSpec("m")]))
-    out = tmp_path / "o"
-    assert main(["bake", str(scene), "-o", str(out), "--backend", "reference", "-q"]) == 0
-    rep = json.loads((out / "report.json").read_text())
-    assert rep["renderer"].startswith("numpy-reference")
-    assert (out / "q.wrl").is_file() and rep["atlases"]["count"] == 1
+    """--backend reference runs the whole pipeline without the GPU bake, and its pages are
+    the GL bake's within the GPU-vs-reference tolerances (gpubake.tolerances), both sides
+    of a two-sided, transmissive, textured surface."""
+    scene = lit_grid(tmp_path / "q.glb")
+    pages, reps = {}, {}
+    for backend in ("reference", "gl"):
+        out = tmp_path / backend
+        assert main(["bake", str(scene), "-o", str(out), "--backend", backend, *GRID]) == 0
+        reps[backend] = rep = json.loads((out / "report.json").read_text())
+        pages[backend] = [read_exr(out / f) for f in rep["atlases"]["hdr_files"]]
+        assert (out / "q.wrl").is_file() and rep["atlases"]["count"] == 1
+    assert reps["reference"]["renderer"].startswith("numpy-reference")
+    assert not reps["gl"]["renderer"].startswith("numpy-reference")
+    assert reps["gl"]["layout"]["back_faces"] > 0  # the negative side has its own texels
+    ref, gpu = pages["reference"][0], pages["gl"][0]
+    assert ref.shape == gpu.shape
+    cov_r, cov_g = ref[:, :, 3] > 0, gpu[:, :, 3] > 0
+    n = int(cov_r.sum())
+    assert n > 2000
+    # coverage: the GPU's rule and exact clipping may differ only on ties (check block)
+    assert int((cov_r != cov_g).sum()) <= max(1.0, TOL.coverage_mismatch_fraction * n)
+    both = cov_r & cov_g
+    rel = rel_error(gpu[:, :, :3][both], ref[:, :, :3][both])
+    assert np.quantile(rel, 0.999) <= TOL.rel_p999, np.quantile(rel, 0.999)
+    assert rel.max() <= TOL.rel_max, rel.max()
 
 
 def test_info_needs_no_gl(room_path):

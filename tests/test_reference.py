@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 from fractions import Fraction
 
 import numpy as np
@@ -505,15 +504,31 @@ def test_rasterize_clips_to_page_and_ignores_degenerate():
     assert R.coverage_pairs(xy[1:], 4, 3).face.size == 0
 
 
-def test_rasterize_speed():
+def test_rasterize_work_is_bounded():
+    """The rasteriser's work is its candidate (face, texel) pairs, ~0.5 us each (the time
+    is bench/bench_coverage.py's; counted here, not timed, on a loaded 2-core machine):
+    candidates come from per-row spans, not bounding boxes. Two bounds on the count:
+
+    * a theorem: a texel whose closed square meets the closed triangle T has its centre
+      in T + [-1/2, 1/2]^2, so the unit squares around those centres are disjoint inside
+      T + [-1, 1]^2, of area A + 2 (w + h) + 4 (w, h: T's extents);
+    * a regression bound: candidates are the pairs of positive area (the work that has
+      to be done) plus zero-area contacts of vertices on texel edges and corners (4.6 %
+      of the pairs here, deterministic input); 1.1 x the pairs leaves room for those,
+      not for one more column each side of every row span (1.6 x the pairs) nor for the
+      bounding boxes (2.5 x, beyond the theorem's bound too).
+    """
     rng = np.random.default_rng(2)
     kinds = [k for k in TRIANGLE_KINDS if k != "large"]
-    xy = random_triangles(rng, 4000, 512, 512, kinds=kinds, max_size=20.0)
-    t0 = time.perf_counter()
+    xy = random_triangles(rng, 4000, 512, 512, kinds=kinds, max_size=20.0).astype(np.float64)
     r = R.rasterize(xy, 512, 512)
-    dt = time.perf_counter() - t0
-    assert r.candidates > 50_000
-    assert dt < 2.0 + r.candidates * 5e-6  # ~0.5 us/pair measured; generous bound
+    covered = int((r.owner >= 0).sum())
+    assert 50_000 < r.candidates and covered <= r.pairs <= r.candidates
+    e1, e2 = xy[:, 1] - xy[:, 0], xy[:, 2] - xy[:, 0]
+    area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    ext = xy.max(axis=1) - xy.min(axis=1)
+    assert r.candidates <= (area + 2 * ext.sum(axis=1) + 4).sum()
+    assert r.candidates <= 1.1 * r.pairs, (r.candidates, r.pairs)
 
 
 # ---------------------------------------------------------------------------

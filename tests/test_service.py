@@ -300,7 +300,7 @@ def test_health_docs_and_auth(server):
     assert status == 422
 
 
-def test_submit_poll_download(server, tmp_path):
+def test_submit_poll_download(server, tmp_path, gl_session):
     srv, api = server
     status, job = api.submit(file=("My Scene.glb", glb(4)),
                              options={**FAST, "format": "vrml,gltf", "hdr": True})
@@ -312,7 +312,8 @@ def test_submit_poll_download(server, tmp_path):
     assert done["progress"] == 1.0 and all(0.0 <= p <= 1.0 for p in progress)
     assert progress == sorted(progress)
     res = done["result"]
-    assert res["pages"] >= 1 and "llvmpipe" in res["renderer"] or res["renderer"]
+    # the worker's context names the renderer this process's session does (same backend)
+    assert res["pages"] >= 1 and res["renderer"] == gl_session.renderer, res
     status, data = api.call("GET", done["links"]["result"])
     assert status == 200
     z = zipfile.ZipFile(io.BytesIO(data))
@@ -501,12 +502,18 @@ def test_limits(server):
     assert failed["state"] == "failed" and "atlas pages" in failed["error"]["message"]
     assert failed["error"]["exit_code"] == 2
     # per-job timeout: the worker is killed, the job fails, a new worker takes over
-    t = time.monotonic()
     status, job = api.submit(file=("slow.glb", glb(40)), options=SLOW, timeout_s=0.5)
     assert status == 201
     failed = api.wait(job["id"], timeout=30)
     assert failed["state"] == "failed" and "timed out after 0.5 s" in failed["error"]["message"]
-    assert time.monotonic() - t < 10
+    # not timed (a loaded 2-core machine): failed no earlier than its deadline, in its one
+    # attempt, its bake cut short, and the worker process that ran it killed
+    assert failed["finished"] - failed["started"] >= 0.5 and failed["attempts"] == 1
+    assert failed["progress"] < 1.0 and failed["result"] is None
+    con = sqlite3.connect(srv.data / "jobs.sqlite")
+    (pid,) = con.execute("SELECT worker_pid FROM jobs WHERE id = ?", (job["id"],)).fetchone()
+    con.close()
+    assert pid and not Path(f"/proc/{pid}").exists(), pid
     assert not (srv.data / "jobs" / job["id"] / "result.zip").exists()
     assert not list((srv.data / "jobs" / job["id"]).glob(".out.partial*"))
     status, job = api.submit(file=("after.glb", glb()), options=FAST)
@@ -522,7 +529,6 @@ def test_cancel_queued_and_running(server):
     assert api.call("POST", f"/jobs/{queued['id']}/cancel")[0] == 409
     running = api.wait(slow[0]["id"], states=("running", "done", "failed"))
     assert running["state"] == "running", running
-    t = time.monotonic()
     status, doc = api.call("POST", f"/jobs/{slow[0]['id']}/cancel")
     assert status == 200 and doc["state"] == "cancelled"
     assert api.call("DELETE", f"/jobs/{slow[1]['id']}")[0] in (409, 204)
@@ -537,7 +543,9 @@ def test_cancel_queued_and_running(server):
     assert api.job(queued["id"])["started"] is None  # never ran
     status, job = api.submit(file=("after.glb", glb()), options=FAST)
     assert api.wait(job["id"])["state"] == "done"
-    assert time.monotonic() - t < 30
+    # not timed (a loaded 2-core machine; every wait above is bounded, a hang guard): the
+    # cancelled run was one attempt, not retried as if its worker had crashed
+    assert api.job(slow[0]["id"])["attempts"] == 1
 
 
 def test_concurrent_load(server, record_property):

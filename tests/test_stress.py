@@ -200,23 +200,50 @@ def test_illuminance_1e_minus6_to_1e9(tmp_path):
     assert s["y_max"] > 1e7 and 0 < s["y_min"] < s["y_max"] * 1e-3
 
 
+def texels_by_side(wrl: Path, width: int, height: int) -> dict[int, np.ndarray]:
+    """Per side (0: the positive side, facing +z here; 1: the negative one) the flat
+    indices of the page texels the exported faces of that side cover, from the VRML a
+    viewer reads (its texture coordinates, 4 decimals: slivers of rounding, < 0.01
+    texel^2, are not counted)."""
+    from gpubake.reference import coverage_pairs
+    from tests.helpers.vrml_parse import shapes_from_classic
+
+    _, _, shapes = shapes_from_classic(wrl.read_text())
+    pos = np.concatenate([s[1] for s in shapes])
+    uv = np.concatenate([s[2] for s in shapes])  # (s, 1 - t): x right, y down
+    nz = np.cross(pos[:, 1] - pos[:, 0], pos[:, 2] - pos[:, 0])[:, 2]
+    assert (nz != 0).all()
+    side = (nz < 0).astype(int)
+    cp = coverage_pairs(uv * [width, height], width, height)
+    keep = cp.area > 0.01
+    flat = cp.iy[keep].astype(np.int64) * width + cp.ix[keep]
+    return {s: np.unique(flat[side[cp.face[keep]] == s]) for s in (0, 1)}
+
+
 @pytest.mark.parametrize("kd,ktd", [(0.0, 0.0), (0.0, 1.0), (1.0, 0.0), (1.0, 1.0)])
 def test_kd_ktd_extremes(tmp_path, kd, ktd):
+    """E+ = 500, E- = 2000 lux: every covered texel of the positive side holds
+    (kd E+ + ktd E-) / pi, every one of the negative side (kd E- + ktd E+) / pi (the
+    same texels when the two are equal), located through the exported faces."""
     pos, tri, uv1 = quad(1.0, n=2)
     spec = SceneSpec(meshes=[MeshSpec(pos, tri, np.full(pos.shape, 500.0),
                                       e_neg=np.full(pos.shape, 2000.0), uv1=uv1, name="k")],
                      materials=[MaterialSpec("k", color=(1, 1, 1), kd=kd, ktd=ktd)])
     out, rep = run(tmp_path, spec)
     check_outputs(out, rep)
+    assert rep["atlases"]["count"] == 1
     px = _read(out / rep["atlases"]["hdr_files"][0])
-    cov = px[:, :, 3] > 0
-    front_expect = (kd * 500.0 + ktd * 2000.0) / math.pi
-    vals = px[:, :, :3][cov]
-    if kd == 0 and ktd == 0:
-        assert (vals == 0).all()
-    else:
-        assert np.isclose(vals.max(), max(front_expect, (kd * 2000 + ktd * 500) / math.pi),
-                          rtol=1e-6)
+    h, w = px.shape[:2]
+    cov = (px[:, :, 3] > 0).ravel()
+    rgb = px[:, :, :3].reshape(-1, 3)
+    expect = {0: (kd * 500.0 + ktd * 2000.0) / math.pi, 1: (kd * 2000.0 + ktd * 500.0) / math.pi}
+    sides = texels_by_side(out / "s.wrl", w, h)
+    for s, want in expect.items():
+        t = sides[s][cov[sides[s]]]
+        assert t.size > 0, f"side {s}: no covered texel"
+        np.testing.assert_allclose(rgb[t], want, rtol=1e-6, atol=0, err_msg=f"side {s}")
+    seen = np.union1d(sides[0], sides[1])
+    assert cov[seen].sum() == cov.sum()  # the checks above saw every covered texel
 
 
 def test_slivers_subtexel_and_zero_area(tmp_path):
