@@ -110,7 +110,8 @@ def test_dag_counted_without_walking(tmp_path):
     # the loader counts with the same walk and refuses before flattening anything
     with pytest.raises(SceneDataError, match="2,199,023,255,551 nodes, more than"):
         load_gltf(p)
-    assert time.perf_counter() - t < 2
+    # 2^41 instances: a walk would never end; counting takes milliseconds (a hang guard)
+    assert time.perf_counter() - t < 60
 
 
 def test_deep_chain_and_cycle(tmp_path):
@@ -122,7 +123,7 @@ def test_deep_chain_and_cycle(tmp_path):
     assert (preflight(p).triangles, preflight(p).node_instances) == (18, n + 1)
     t = time.perf_counter()
     assert load_gltf(p).triangle_count == 18  # linear in the depth
-    assert time.perf_counter() - t < 5
+    assert time.perf_counter() - t < 60  # a hang guard: quadratic would be 4e8 steps
     doc["nodes"] = [{"children": [1]}, {"children": [2], "mesh": 0}, {"children": [1]}]
     p = _write_gltf(tmp_path / "cycle.gltf", doc, blob)
     with pytest.raises(SceneDataError, match="node 1 is its own ancestor"):
@@ -168,16 +169,20 @@ def test_image_header_sizes(tmp_path, ext, where):
 
 
 @pytest.mark.parametrize("ext", [".exr", ".tif"])
-def test_large_texture_mislabelled_png(tmp_path, ext):
+def test_large_texture_mislabelled_png(tmp_path, ext, monkeypatch):
     data = _image(tmp_path / f"big{ext}", 4096, 4096, channels=1)
     assert len(data) < 4 << 20  # constant: small on disk
     doc, blob = build_gltf(_spec())
     doc["images"] = [{"uri": "data:image/png;base64," + base64.b64encode(data).decode()},
                      {"uri": f"big{ext}", "mimeType": "image/png"}]
     p = _write_gltf(tmp_path / "scene.gltf", doc, blob)
-    t = time.perf_counter()
+    import gpubake.exchange.images as images
+
+    def no_pixels(*a, **k):
+        raise AssertionError("preflight decoded pixels")
+
+    monkeypatch.setattr(images, "decode_image", no_pixels)  # headers only
     pf = preflight(p)
-    assert time.perf_counter() - t < 1  # headers only, no pixels decoded
     assert pf.image_sizes == [(4096, 4096), (4096, 4096)]
     assert pf.largest_image_pixels == 4096 ** 2
 

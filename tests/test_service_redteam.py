@@ -141,12 +141,11 @@ def test_f3_token_checked_before_the_body(served):
         conn.putheader("Content-Length", str(200_000))  # under the upload limit
         if auth:
             conn.putheader("Authorization", auth)
-        conn.endheaders()  # and no body at all
-        t = time.monotonic()
+        conn.endheaders()  # and no body at all: a server reading it first times us out
         r = conn.getresponse()
         doc = json.loads(r.read())
         conn.close()
-        assert r.status == 401 and time.monotonic() - t < 3, (auth, r.status)
+        assert r.status == 401, (auth, r.status)
         assert r.getheader("WWW-Authenticate") == "Bearer"
         assert doc["error"]["message"] == "missing or wrong bearer token"
 
