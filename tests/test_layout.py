@@ -109,3 +109,79 @@ def test_packed_charts_keep_their_gutters(tmp_path, room_path):
     assert (xy[..., 0] <= rect[:, None, 0] + rect[:, None, 2] + 1e-3).all()
     assert (xy[..., 1] >= rect[:, None, 1] - 1e-3).all()
     assert (xy[..., 1] <= rect[:, None, 1] + rect[:, None, 3] + 1e-3).all()
+
+
+# ---------------------------------------------------------------- components (no scipy)
+def _scipy_components(tri_vid: np.ndarray, nverts: int) -> np.ndarray:
+    """The oracle: scipy's connected components of the triangle-vertex graph, labelled
+    by first triangle (what layout._components did before it dropped scipy)."""
+    sp = pytest.importorskip("scipy.sparse")
+    from scipy.sparse.csgraph import connected_components
+
+    t = tri_vid.shape[0]
+    rows = np.repeat(np.arange(t), tri_vid.shape[1])
+    g = sp.coo_matrix((np.ones(rows.size), (rows, tri_vid.reshape(-1) + t)),
+                      shape=(t + nverts, t + nverts))
+    _, lab = connected_components(g, directed=False)
+    return np.unique(lab[:t], return_inverse=True)[1].reshape(-1)
+
+
+def _same_partition(a: np.ndarray, b: np.ndarray) -> bool:
+    """Equal as partitions: a bijection between the labels."""
+    pairs = np.unique(np.c_[a, b], axis=0)
+    return len(pairs) == len(np.unique(a)) == len(np.unique(b))
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_components_equal_scipy_on_random_graphs(seed):
+    rng = np.random.default_rng(seed)
+    t = int(rng.integers(1, 3000))
+    # from a few vertices (one giant component) to many (many islands, lone triangles)
+    nverts = int(rng.integers(3, 4 * t + 4))
+    tri = rng.integers(0, nverts, size=(t, 3))
+    if seed % 3 == 0:  # long chains (deep trees for the pointer jumping), shuffled
+        s = rng.permutation(t + 2)
+        tri = np.stack([s[:t], s[1:t + 1], s[2:t + 2]], 1)[rng.permutation(t)]
+        nverts = t + 2
+    got = L._components(tri, nverts)
+    want = _scipy_components(tri, nverts)
+    assert got.dtype == np.int64 and got.shape == (t,)
+    assert _same_partition(got, want)
+    assert np.array_equal(got, want)  # also the same numbering: charts keep their order
+
+
+def test_components_edge_cases():
+    assert L._components(np.zeros((0, 3), np.int64), 0).shape == (0,)
+    assert L._components(np.array([[0, 0, 0]]), 1).tolist() == [0]
+    # isolated triangles, and two joined through one vertex, out of order
+    tri = np.array([[6, 7, 8], [0, 1, 2], [3, 4, 5], [2, 9, 10]])
+    assert L._components(tri, 11).tolist() == [0, 1, 2, 1]
+
+
+def test_layout_runs_without_scipy(tmp_path):
+    """scipy is not a runtime dependency: import and layout work with it blocked."""
+    import subprocess
+    import sys
+
+    code = f"""
+import sys
+sys.modules["scipy"] = None  # any "import scipy..." raises ImportError
+import numpy as np
+import gpubake.layout as L
+from gpubake.exchange.gltf import load_gltf
+from gpubake.synth import MeshSpec, SceneSpec, quad_grid, write_scene
+pos, tri = quad_grid(4, 4, (1.0, 1.0))
+e = np.full((len(pos), 3), 100.0)
+spec = SceneSpec(meshes=[MeshSpec(pos, tri, e, uv1=pos[:, :2], name="a"),
+                         MeshSpec(pos + [2, 0, 0], tri, e, name="b")])
+s = load_gltf(write_scene({str(tmp_path / "s.glb")!r}, spec))
+lay = L.make_layout(s, L.LayoutOptions(texel_size=0.05, atlas_size=256))
+uv, lab = L.box_unwrap(s.positions, 20.0)
+assert lay.face_count >= s.triangle_count and lab.size == s.triangle_count
+assert not any(m == "scipy" or m.startswith("scipy.") for m in sys.modules
+               if sys.modules[m] is not None)
+print("ok")
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr
