@@ -112,6 +112,17 @@ Y_WEIGHTS: dict[str, tuple[float, float, float]] = {
     "radiance": (0.265, 0.670, 0.065),
 }
 
+#: CIE 1931 (x, y) of the red, green and blue primaries and of the white point, in the
+#: order of OpenEXR's ``chromaticities`` attribute (what ``--hdr`` pages declare). The
+#: Y weights above are the Y row of each space's RGB -> XYZ matrix (tests check it):
+#: rec709 is ITU-R BT.709 / sRGB with D65 white; radiance is Radiance's standard
+#: primaries (color.h: 0.640 0.330, 0.290 0.600, 0.150 0.060) with the equal-energy
+#: white E (1/3, 1/3), so its RGB (1, 1, 1) is achromatic E, not D65.
+CHROMATICITIES: dict[str, tuple[float, ...]] = {
+    "rec709": (0.640, 0.330, 0.300, 0.600, 0.150, 0.060, 0.3127, 0.3290),
+    "radiance": (0.640, 0.330, 0.290, 0.600, 0.150, 0.060, 1 / 3, 1 / 3),
+}
+
 HIST_BINS = 100
 LMIN = 1e-7  # pcond: minimum visible world luminance
 LMAX = 1e7  # pcond.h 3.16 (2025): maximum visible world luminance (older: 1e5)

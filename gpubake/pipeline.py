@@ -19,10 +19,11 @@ import numpy as np
 
 from ._version import __version__
 from .check import CheckAccumulator
+from .colour import CHROMATICITIES
 from .colour_driver import Colourer
 from .exchange.export import export
 from .exchange.gltf import load_gltf
-from .exchange.images import write_image
+from .exchange.images import EXR_WHITE_LUMINANCE, exr_luminance_header, write_image
 from .falsecolor import illuminance_scene
 from .layout import face_data, make_charts, pack_charts, page_faces
 from .options import GENERATED, BakeOptions, false_color_table
@@ -313,7 +314,12 @@ def _pass_write(layout, store: PageStore, colourer, stage: Path, opts: BakeOptio
             if opts.hdr:
                 hname = f"atlas_{p:03d}.exr"
                 rgba = np.concatenate([filled, covered[:, :, None].astype(np.float32)], axis=2)
-                writes.append(writer.submit(write_image, str(stage / hname), rgba))
+                # lux with --fc-quantity illuminance: no whiteLuminance (cd/m2)
+                lum = opts.fc_quantity != "illuminance"
+                header = exr_luminance_header(CHROMATICITIES[opts.primaries],
+                                              EXR_WHITE_LUMINANCE if lum else None)
+                writes.append(writer.submit(write_image, str(stage / hname), rgba,
+                                            attributes=header))
                 hdr_files.append(hname)
             while len(writes) > 4:  # bounded: pages wait in memory for at most a few writes
                 writes.pop(0).result()

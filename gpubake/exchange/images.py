@@ -5,7 +5,8 @@ from __future__ import annotations
 import contextlib
 import os
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -86,10 +87,16 @@ def decode_image(data: bytes, ext: str) -> np.ndarray:
 PNG_COMPRESSION = {"fast": (1, 0x20), "small": (6, 0)}  # 0x20 = PNG_FILTER_UP
 
 
-def write_image(path: str, pixels: np.ndarray, png: str = "fast") -> None:
+def write_image(path: str, pixels: np.ndarray, png: str = "fast",
+                attributes: Mapping[str, Any] | None = None) -> None:
     """Write (H, W, C) uint8 or float32 pixels (row 0 = top) atomically (temp name + rename).
 
     png: the PNG encoding, a key of :data:`PNG_COMPRESSION` (ignored for other formats).
+    attributes: header attributes by OpenImageIO name (e.g. :func:`exr_luminance_header`):
+    a str, int or float, or a tuple of floats (an array, ``float[n]``).
+
+    The same pixels give the same bytes: no time, host or software version is written
+    (OpenImageIO stamps an EXR with the time of writing unless told otherwise).
     """
     import OpenImageIO as oiio
 
@@ -106,6 +113,13 @@ def write_image(path: str, pixels: np.ndarray, png: str = "fast") -> None:
     spec = oiio.ImageSpec(w, h, c, fmt)
     if ext.lower() == ".exr":
         spec.attribute("compression", "zip")
+        spec.attribute("DateTime", "")  # none given: OpenImageIO writes capDate = now
+    for name, value in (attributes or {}).items():
+        if isinstance(value, (tuple, list)):
+            spec.attribute(name, oiio.TypeDesc(f"float[{len(value)}]"),
+                           tuple(float(v) for v in value))
+        else:
+            spec.attribute(name, value)
     if ext.lower() == ".png":
         level, filt = PNG_COMPRESSION[png]
         spec.attribute("png:compressionLevel", level)
@@ -122,6 +136,29 @@ def write_image(path: str, pixels: np.ndarray, png: str = "fast") -> None:
         return
     with atomic_path(path) as tmp:  # no memfd (not Linux): OpenImageIO writes the file
         _write_oiio(oiio, path, tmp, tmp, spec, pixels)
+
+
+#: OpenEXR's ``whiteLuminance``: the luminance (cd/m2) of RGB (1, 1, 1). gpubake's float
+#: pages hold luminance in cd/m2 with Y = w . RGB and w summing to 1 (both primaries of
+#: :data:`gpubake.colour.Y_WEIGHTS`), so 1 unit is 1 cd/m2.
+EXR_WHITE_LUMINANCE = 1.0
+
+
+def exr_luminance_header(chromaticities: tuple[float, ...],
+                         white_luminance: float | None = EXR_WHITE_LUMINANCE
+                         ) -> dict[str, Any]:
+    """The OpenEXR standard attributes that make an image's RGB absolute: its
+    ``chromaticities`` (CIE x, y of red, green, blue and white: 8 floats) and
+    ``whiteLuminance`` (default :data:`EXR_WHITE_LUMINANCE`); with both, a reader
+    converts the pixels to CIE XYZ in cd/m2 (OpenEXR's RGBtoXYZ). white_luminance None:
+    not written (pages that hold something else than luminance, e.g. lux)."""
+    if len(chromaticities) != 8:
+        raise ValueError(f"chromaticities: 8 numbers (red, green, blue, white x y), got "
+                         f"{len(chromaticities)}")
+    head: dict[str, Any] = {"chromaticities": tuple(float(c) for c in chromaticities)}
+    if white_luminance is not None:
+        head["whiteLuminance"] = float(white_luminance)
+    return head
 
 
 def _write_oiio(oiio, path: str, name: str, target: str, spec, pixels) -> None:
