@@ -26,6 +26,7 @@ from .colour import DEFAULT_OPERATOR, OPERATORS, Y_WEIGHTS, default_params
 from .errors import OptionError, plain
 from .exchange.export import FORMATS
 from .exchange.images import PNG_COMPRESSION
+from .exchange.upaxis import UP_AXES
 from .falsecolor import PALETTES, QUANTITY_UNITS
 from .layout import LayoutOptions
 from .minimise import MinimiseOptions
@@ -91,6 +92,9 @@ SPECS: tuple[Spec, ...] = (
          hi=256, metavar="N"),
     Spec("texture_density", "bool", True, "do not raise textured charts to their "
          "texture's density", cli="--no-texture-density", negate=True),
+    Spec("up", "str", "y", "the scene's up axis: y (glTF 2.0; default) or z (a +Z up scene "
+         "is turned once when loaded, (x, y, z) -> (x, z, -y): every output, the viewpoint "
+         "and the report's bounds are +Y up)", choices=UP_AXES),
     Spec("max_error", "float", 0.5, "minimisation: largest error a chart may get from a "
          "lower density, in 8-bit steps of the output (default 0.5); 0 disables "
          "minimisation", lo=0, hi=255, metavar="LSB"),
@@ -180,6 +184,7 @@ class BakeOptions:
     gl_backend: str = "auto"  # "auto", "egl", "osmesa"
     device: int | None = None
     formats: tuple[str, ...] = ("vrml",)
+    up: str = "y"  # the scene's up axis: "y" (glTF) or "z" (turned +Y up when loaded)
     tonemap: str = DEFAULT_OPERATOR
     exposure: float | None = None
     tonemap_params: dict = field(default_factory=dict)  # operator parameters by name
@@ -216,7 +221,7 @@ class BakeOptions:
         for name, value in (("backend", self.backend), ("gl", self.gl_backend),
                             ("tonemap", self.tonemap), ("primaries", self.primaries),
                             ("fc_palette", self.fc_palette), ("png", self.png),
-                            ("fc_quantity", self.fc_quantity)):
+                            ("fc_quantity", self.fc_quantity), ("up", self.up)):
             _check_value(SPEC[name], value, _label(SPEC[name], style))
         for f in self.formats:
             if f not in FORMATS:
@@ -555,7 +560,7 @@ def _assemble(base: BakeOptions, flat: dict[str, Any], style: str) -> BakeOption
             false_color=flat["false_color"], fc_max=flat["fc_max"], fc_steps=flat["fc_steps"],
             fc_log=flat["fc_log"], fc_palette=flat["fc_palette"], fc_smooth=flat["fc_smooth"],
             fc_contours=flat["fc_contours"], fc_quantity=flat["fc_quantity"],
-            hdr=flat["hdr"], png=flat["png"],
+            hdr=flat["hdr"], png=flat["png"], up=flat["up"],
             page_memory_mb=flat["page_memory"], check=flat["check"], gzip=flat["gzip"],
             collision=flat["collision"], quiet=flat["quiet"])
     finally:

@@ -24,6 +24,7 @@ from .colour_driver import Colourer
 from .exchange.export import export
 from .exchange.gltf import load_gltf
 from .exchange.images import EXR_WHITE_LUMINANCE, exr_luminance_header, write_image
+from .exchange.upaxis import turn_scene
 from .falsecolor import illuminance_scene
 from .layout import face_data, make_charts, pack_charts, page_faces
 from .options import GENERATED, BakeOptions, false_color_table
@@ -166,6 +167,7 @@ def bake(scene_path: str | os.PathLike | Scene, outdir: str | os.PathLike,
         scene = load_gltf(scene_path)  # validates everything before any work
     else:
         scene = given  # validated when it was built
+    scene = turn_scene(scene, opts.up)  # --up z: turned once, every output +Y up
     if opts.fc_quantity == "illuminance":  # false colours of E: neutral materials
         scene = illuminance_scene(scene)
     if given is None:

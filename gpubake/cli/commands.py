@@ -72,15 +72,20 @@ def register_info(sub) -> None:
                                    "range; for a scene that cannot be baked, what is missing.")
     p.add_argument("scene")
     p.add_argument("--json", action="store_true", help="print JSON")
+    p.add_argument("--up", default="y", metavar="UP", help="the scene's up axis: y (glTF "
+                   "2.0; default) or z (bounds shown turned +Y up, as bake --up z)")
     p.set_defaults(func=cmd_info)
 
 
 def cmd_info(a: argparse.Namespace) -> int:
     from ..exchange.gltf import load_gltf
+    from ..exchange.upaxis import turn_scene
+    from ..options import SPEC, convert
     from ..summary import scene_summary
 
+    up = convert(SPEC["up"], a.up, "--up")  # OptionError (exit 2) for another axis
     try:
-        s = scene_summary(load_gltf(a.scene))
+        s = scene_summary(turn_scene(load_gltf(a.scene), up))
     except (SceneDataError, SceneReferenceError) as exc:
         return _info_unbakeable(a, exc)
     if a.json:
