@@ -12,58 +12,41 @@ imported on first use::
 (``from_arrays``, ``from_meshes``, ``from_file``), :class:`Mesh`, :class:`Material`,
 :class:`Camera`, :class:`BakeOptions` / :func:`build_options`, and the errors (each a
 :class:`GpubakeError` with the command line's exit code).
+
+The names are resolved by :func:`__getattr__` (PEP 562) through
+:func:`importlib.import_module`, so that this package depends on nothing at import
+time: a module anywhere in gpubake may read ``gpubake.__version__`` without depending
+on the API above it (the layering of pyproject.toml); type checkers read the names'
+types from ``__init__.pyi``.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+import importlib
+from typing import Any
 
 from ._version import __version__
 
-if TYPE_CHECKING:
-    from .api import bake
-    from .errors import (
-        GLUnavailableError,
-        GpubakeError,
-        LayoutError,
-        OptionError,
-        OutputWriteError,
-        SceneDataError,
-        SceneFileError,
-        SceneReferenceError,
-    )
-    from .exchange.arrays import Material, Mesh, Scene
-    from .options import BakeOptions, build_options
-    from .stages import Camera
+#: each lazy name and the module that defines it
+_LAZY = {
+    "bake": "api",
+    "Scene": "exchange.arrays", "Mesh": "exchange.arrays", "Material": "exchange.arrays",
+    "Camera": "stages",
+    "BakeOptions": "options", "build_options": "options",
+    **{name: "errors" for name in (
+        "GLUnavailableError", "GpubakeError", "LayoutError", "OptionError",
+        "OutputWriteError", "SceneDataError", "SceneFileError", "SceneReferenceError")},
+}
 
-__all__ = ["BakeOptions", "Camera", "GLUnavailableError", "GpubakeError", "LayoutError",
-           "Material", "Mesh", "OptionError", "OutputWriteError", "Scene", "SceneDataError",
-           "SceneFileError", "SceneReferenceError", "__version__", "bake", "build_options"]
-
-_ERRORS = ("GLUnavailableError", "GpubakeError", "LayoutError", "OptionError",
-           "OutputWriteError", "SceneDataError", "SceneFileError", "SceneReferenceError")
+__all__ = ["__version__", *sorted(_LAZY)]
 
 
 def __getattr__(name: str) -> Any:
-    """The API's names, imported when first used (PEP 562)."""
-    if name == "bake":
-        from .api import bake as value
-    elif name in ("Scene", "Mesh", "Material"):
-        from .exchange import arrays
-
-        value = getattr(arrays, name)
-    elif name == "Camera":
-        from .stages import Camera as value
-    elif name in ("BakeOptions", "build_options"):
-        from . import options
-
-        value = getattr(options, name)
-    elif name in _ERRORS:
-        from . import errors
-
-        value = getattr(errors, name)
-    else:
+    """The API's names, imported when first used."""
+    module = _LAZY.get(name)
+    if module is None:
         raise AttributeError(f"module 'gpubake' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
     globals()[name] = value
     return value
 

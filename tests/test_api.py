@@ -282,7 +282,10 @@ def test_all_and_typed_marker():
         gpubake.nope  # noqa: B018
     assert (ROOT / "gpubake" / "py.typed").is_file()
     data = (ROOT / "pyproject.toml").read_text().split("[tool.setuptools.package-data]")[1]
-    assert re.search(r'^"gpubake" = \["py.typed"\]', data.split("\n[")[0], re.M)
+    assert re.search(r'^"gpubake" = \["py.typed", "\*.pyi"\]', data.split("\n[")[0], re.M)
+    # the stub that gives type checkers the lazy names' types names every one of them
+    stub = (ROOT / "gpubake" / "__init__.pyi").read_text()
+    assert set(re.findall(r" as (\w+)$", stub, re.M)) == set(gpubake.__all__)
     r = subprocess.run([sys.executable, "-m", "gpubake", "--version"], capture_output=True,
                        text=True, timeout=60, cwd=ROOT)
     assert r.returncode == 0 and r.stdout.strip() == f"gpubake {gpubake.__version__}"
