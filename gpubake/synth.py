@@ -44,10 +44,11 @@ class MaterialSpec:
 
 @dataclass
 class TextureSpec:
-    pixels: np.ndarray  # (H, W, 3) uint8 sRGB or float32 linear
+    pixels: np.ndarray | None = None  # (H, W, 3) uint8 sRGB or float32 linear
     wrap_s: int = 10497
     wrap_t: int = 10497
-    fmt: str = "png"  # png / exr
+    fmt: str = "png"  # png / jpg / exr / hdr
+    data: bytes | None = None  # an encoded image (format ``fmt``), embedded as it is
 
 
 @dataclass
@@ -56,6 +57,11 @@ class SceneSpec:
     materials: list[MaterialSpec] = field(default_factory=lambda: [MaterialSpec()])
     textures: list[TextureSpec] = field(default_factory=list)
     camera: dict | None = None  # {"position","target","up","yfov"} -> glTF camera node
+    generator: str = "gpubake.synth"  # asset.generator
+
+
+_MIME = {"png": "image/png", "jpg": "image/jpeg", "jpeg": "image/jpeg", "exr": "image/x-exr",
+         "hdr": "image/vnd.radiance"}
 
 
 def encode_image(tex: TextureSpec) -> bytes:
@@ -63,6 +69,9 @@ def encode_image(tex: TextureSpec) -> bytes:
     import tempfile
 
     from .exchange.images import write_image
+
+    if tex.data is not None:
+        return tex.data
 
     fd, tmp = tempfile.mkstemp(suffix="." + tex.fmt)
     os.close(fd)
@@ -158,7 +167,7 @@ def build_gltf(spec: SceneSpec) -> tuple[dict, bytes]:
             extras["self_luminance"] = list(mt.self_luminance)
         mats.append({"name": mt.name, "pbrMetallicRoughness": pbr,
                      "doubleSided": mt.double_sided, "extras": extras})
-    doc: dict = {"asset": {"version": "2.0", "generator": "gpubake.synth"},
+    doc: dict = {"asset": {"version": "2.0", "generator": spec.generator},
                  "scene": 0, "scenes": [{"nodes": list(range(len(nodes)))}],
                  "nodes": nodes, "meshes": meshes, "materials": mats}
     if spec.textures:
@@ -171,7 +180,7 @@ def build_gltf(spec: SceneSpec) -> tuple[dict, bytes]:
             blob.extend(data.tobytes())
             views.append({"buffer": 0, "byteOffset": off, "byteLength": int(data.size)})
             images.append({"bufferView": len(views) - 1,
-                           "mimeType": "image/png" if t.fmt == "png" else "image/x-exr"})
+                           "mimeType": _MIME.get(t.fmt.lower(), "image/x-exr")})
             samplers.append({"wrapS": t.wrap_s, "wrapT": t.wrap_t})
             textures.append({"source": i, "sampler": i})
         doc.update(images=images, samplers=samplers, textures=textures)

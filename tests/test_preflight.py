@@ -292,7 +292,7 @@ def test_not_gltf_message(tmp_path, name):
         msg = str(exc.value)
         assert msg.startswith(f"{p}: not a glTF 2.0 file"), msg
         assert kind in msg and ".glb and .gltf" in msg and "docs/SCENE_FORMAT.md" in msg
-        assert "Blender's glTF 2.0 exporter" in msg and "trimesh.load(path)" in msg
+        assert "Blender's glTF 2.0 exporter" in msg and "gpubake convert MESH -o scene.glb" in msg
 
 
 def test_corrupt_json_and_truncated_glb(tmp_path):

@@ -1,4 +1,4 @@
-"""The subcommands: ``bake``, ``demo``, ``info``, ``batch``, ``serve``.
+"""The subcommands: ``bake``, ``demo``, ``info``, ``convert``, ``batch``, ``serve``.
 
 Each ``register_*`` adds one subparser; each ``cmd_*`` runs it and returns an exit code.
 Errors are raised as :class:`~gpubake.errors.GpubakeError` and reported by
@@ -128,6 +128,48 @@ def _info_unbakeable(a: argparse.Namespace, exc: Exception) -> int:
     for r in reasons:
         print(f"    - {r}")
     print("  `gpubake bake` refuses it (exit 5 for missing or invalid data).")
+    return 0
+
+
+# ---------------------------------------------------------------- convert
+def register_convert(sub) -> None:
+    p = sub.add_parser(
+        "convert", help="make a scene from an OBJ, PLY, OFF or STL mesh",
+        description="Convert a mesh (OBJ, PLY, OFF or STL, read by trimesh) with per-vertex "
+                    "illuminance into a gpubake scene (.glb) that `gpubake bake` reads. The "
+                    "illuminance comes from PLY vertex properties illuminance_pos_r/_g/_b "
+                    "(and illuminance_neg_r/_g/_b) or from --illuminance; materials from "
+                    "--materials (README, \"Converting a mesh\").")
+    p.add_argument("mesh", help="input .obj, .ply, .off or .stl")
+    p.add_argument("-o", "--output", required=True, metavar="SCENE.glb",
+                   help="the scene to write (.glb; written under a temporary name, loaded "
+                        "back, then renamed; never over an input)")
+    p.add_argument("--illuminance", metavar="FILE", default=None,
+                   help="per-vertex illuminance in lux: CSV or NPY, one row per vertex of the "
+                        "mesh file, in its order (OBJ v lines, PLY/OFF vertices, STL three per "
+                        "facet); 3 columns (E+ r g b) or 6 (E+ r g b, E- r g b)")
+    p.add_argument("--materials", metavar="JSON", default=None,
+                   help='materials by the mesh\'s material names: {"default": {...}, '
+                        '"materials": {"NAME": {"color": [r, g, b], "kd": K, "ktd": K, '
+                        '"self_luminance": [r, g, b], "texture": "PATH", "double_sided": '
+                        'true}}}; texture paths relative to the JSON')
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an existing output file (never an input)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no summary line")
+    p.set_defaults(func=cmd_convert)
+
+
+def cmd_convert(a: argparse.Namespace) -> int:
+    from ..exchange.mesh_in import convert_mesh
+
+    s = convert_mesh(a.mesh, a.output, illuminance=a.illuminance, materials=a.materials,
+                     overwrite=a.overwrite)
+    if not a.quiet:
+        sides = "E+ and E-" if s["illuminance_neg"] else "E+"
+        print(f"{s['output']}: {s['triangles']:,} triangles in {s['meshes']} meshes, "
+              f"{len(s['materials'])} materials ({', '.join(s['materials'])}), "
+              f"{s['textures']} textures; illuminance ({sides}) of {s['vertices']:,} vertices "
+              f"from {s['illuminance']}")
     return 0
 
 

@@ -1,4 +1,4 @@
-"""``gpubake``: the command line (bake, demo, info, batch, serve).
+"""``gpubake``: the command line (bake, demo, info, convert, batch, serve).
 
 Every subcommand builds its options with :func:`gpubake.options.build_options` and
 writes through :mod:`gpubake.outdir`; :func:`main` turns every error into one line on
@@ -31,7 +31,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--version", action="version", version=f"gpubake {__version__}")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for register in (commands.register_bake, commands.register_demo, commands.register_info,
-                     commands.register_batch, commands.register_serve):
+                     commands.register_convert, commands.register_batch,
+                     commands.register_serve):
         register(sub)
     return ap
 

@@ -27,9 +27,11 @@ CHUNK_BIN = 0x004E4942
 
 CONVERT_HINT = (
     "gpubake reads .glb and .gltf files (glTF 2.0 with per-vertex illuminance, see "
-    "docs/SCENE_FORMAT.md); convert the scene first, e.g. with Blender's glTF 2.0 "
-    "exporter, or trimesh: `trimesh.load(path).export('scene.glb')`, then add the "
-    "illuminance attributes (_ILLUMINANCE_POS, _ILLUMINANCE_NEG)")
+    "docs/SCENE_FORMAT.md); an OBJ, PLY, OFF or STL mesh converts with `gpubake convert "
+    "MESH -o scene.glb --illuminance FILE` (a CSV or NPY row of lux per vertex, or PLY "
+    "vertex properties illuminance_pos_r/_g/_b; README, \"Converting a mesh\"); other "
+    "formats through Blender's glTF 2.0 exporter first, then add the illuminance "
+    "attributes (_ILLUMINANCE_POS, _ILLUMINANCE_NEG)")
 
 # what a file that is not glTF looks like: leading bytes, then suffixes
 _MAGIC = (
