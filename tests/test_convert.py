@@ -367,3 +367,28 @@ def test_obj_without_mtl_and_relative_indices(tmp_path, capsys):
     scene = load_gltf(out)
     at = np.array([[0.0, 0, 0], [1, 0, 0], [1, 0, 1], [2, 2, 2]])
     assert np.array_equal(scene.e_pos, _rows_at_corners(scene, at, e).astype(np.float32))
+
+
+def test_ply_texture_coordinates(tmp_path):
+    """PLY s, t (v up, as trimesh writes them) become glTF's TEXCOORD_0 (v down); the
+    PLY's one material is the JSON's default."""
+    from trimesh.visual import TextureVisuals
+
+    pos, tri = _grid(2, 2)
+    uv = np.stack([pos[:, 0] / 1.5, pos[:, 2]], axis=1)
+    m = trimesh.Trimesh(vertices=pos, faces=tri, process=False, visual=TextureVisuals(uv=uv))
+    e = np.arange(len(pos) * 3, dtype=np.float32).reshape(-1, 3)
+    for i, c in enumerate("rgb"):
+        m.vertex_attributes[f"illuminance_pos_{c}"] = e[:, i]
+    (tmp_path / "t.ply").write_bytes(trimesh.exchange.ply.export_ply(m, encoding="ascii"))
+    write_image(str(tmp_path / "t.png"), np.full((2, 2, 3), 128, np.uint8))
+    (tmp_path / "m.json").write_text(json.dumps({"default": {"texture": "t.png"}}))
+    out = tmp_path / "scene.glb"
+    assert main(["convert", str(tmp_path / "t.ply"), "-o", str(out), "--materials",
+                 str(tmp_path / "m.json"), "-q"]) == 0
+    scene = load_gltf(out)
+    assert [m.name for m in scene.materials] == ["default"] and scene.materials[0].textured
+    want = _rows_at_corners(scene, pos, np.stack([uv[:, 0], 1 - uv[:, 1]], axis=1))
+    assert scene.uv0 == pytest.approx(want)
+    assert np.array_equal(scene.e_pos, _rows_at_corners(scene, pos, e.astype(float))
+                          .astype(np.float32))

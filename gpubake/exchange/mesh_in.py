@@ -154,7 +154,10 @@ def read_mesh(path: Path) -> tuple[list[_Piece], int, dict]:
         used = np.unique(fa)
         remap = np.full(len(va), -1, np.int64)
         remap[used] = np.arange(used.size)
-        material = getattr(getattr(A.visual, "material", None), "name", None)
+        # material names: OBJ usemtl (trimesh names the material of other formats' texture
+        # coordinates "material_0": those have one material, "default")
+        material = getattr(getattr(A.visual, "material", None), "name", None) \
+            if fmt == "obj" else None
         uv = getattr(A.visual, "uv", None) if A.visual.kind == "texture" else None
         piece = _Piece(name=str(name), material=str(material) if material else None,
                        positions=va[used], faces=remap[fa], file_vertex=file_vertex[used])
