@@ -280,7 +280,8 @@ def generate(path: str | Path, rooms: int = 12, subdiv: int = 3, uv1: bool = Tru
     """Write a generated scene to ``path`` (.glb) and describe it.
 
     rooms: copies of the source laid out on a square grid in the floor plane (x, z: the
-    source is +Y up) with ``spacing`` m between bounding boxes; subdiv: each triangle becomes subdiv^2 triangles.
+    source is +Y up) with ``spacing`` m between bounding boxes; subdiv: each triangle
+    becomes subdiv^2 triangles.
     uv1: give TEXCOORD_1 (xatlas layout of each source mesh, interpolated).
     Indices are always 32-bit. Room ``r`` has illuminance scaled by
     :func:`room_scale` (room 0 keeps the source's values).

@@ -284,7 +284,7 @@ def _camera(doc: _Doc, walked: list[tuple[int, np.ndarray]]) -> Camera | None:
         yfov = 2 * math.atan(math.tan(hfov / 2) * h / w)
         return Camera(position=tuple(map(float, extra["position"])),
                       target=tuple(map(float, extra["target"])),
-                      up=tuple(map(float, extra.get("up", [0, 0, 1]))),
+                      up=tuple(map(float, extra.get("up", [0, 1, 0]))),  # glTF: +Y up
                       yfov_rad=yfov, aspect=w / h, name="extras.camera")
     return None
 
