@@ -1,4 +1,4 @@
-"""The subcommands: ``bake``, ``demo``, ``info``, ``convert``, ``batch``, ``serve``.
+"""The subcommands: ``bake``, ``demo``, ``view``, ``info``, ``convert``, ``batch``, ``serve``.
 
 Each ``register_*`` adds one subparser; each ``cmd_*`` runs it and returns an exit code.
 Errors are raised as :class:`~gpubake.errors.GpubakeError` and reported by
@@ -15,6 +15,8 @@ from pathlib import Path
 
 from ..errors import OptionError, SceneDataError, SceneReferenceError
 from .common import add_bake_options, add_output, bake_options, print_summary, print_warnings
+
+DEMO_FORMATS = "vrml,html"  # the demo's --format: the scene and its viewer page
 
 
 # ---------------------------------------------------------------- bake / demo
@@ -33,7 +35,9 @@ def register_bake(sub) -> None:
 def register_demo(sub) -> None:
     p = sub.add_parser("demo", help="bake the built-in room scene",
                        description="Bake the built-in room scene (textured, two-sided, "
-                                   "self-luminous) into OUTDIR.")
+                                   "self-luminous) into OUTDIR. Without --format it writes "
+                                   f"{DEMO_FORMATS}: room.wrl and the viewer page index.html "
+                                   "(gpubake view OUTDIR shows it).")
     add_output(p, required=True)
     add_bake_options(p)
     p.set_defaults(func=cmd_demo)
@@ -60,9 +64,32 @@ def cmd_bake(a: argparse.Namespace) -> int:
 
 
 def cmd_demo(a: argparse.Namespace) -> int:
+    if not hasattr(a, "format"):  # the demo's default: also the viewer page
+        a.format = DEMO_FORMATS
     scene = resources.files("gpubake.data").joinpath("room.glb")
     with resources.as_file(scene) as path:
         return _bake(path, a)
+
+
+# ---------------------------------------------------------------- view
+def register_view(sub) -> None:
+    p = sub.add_parser(
+        "view", help="serve a bake's viewer page to a web browser",
+        description="Serve OUTDIR (a bake with --format html: index.html) over HTTP on "
+                    "127.0.0.1, for browsers that refuse the page's requests from file://. "
+                    "Prints the URL; Ctrl-C stops. Only the folder's files are served.")
+    p.add_argument("folder", metavar="OUTDIR", help="a bake's output folder with index.html")
+    p.add_argument("--port", type=int, default=0, help="port (default: a free one)")
+    p.add_argument("--open", action="store_true", help="open the page in the web browser")
+    p.set_defaults(func=cmd_view)
+
+
+def cmd_view(a: argparse.Namespace) -> int:
+    from ..exchange.html import serve
+
+    if not 0 <= a.port <= 65535:
+        raise OptionError(f"--port {a.port}: must be 0 (a free port) to 65535")
+    return serve(a.folder, a.port, open_browser=a.open)
 
 
 # ---------------------------------------------------------------- info

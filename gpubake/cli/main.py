@@ -30,7 +30,8 @@ def build_parser() -> argparse.ArgumentParser:
                "130 interrupted.")
     ap.add_argument("--version", action="version", version=f"gpubake {__version__}")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for register in (commands.register_bake, commands.register_demo, commands.register_info,
+    for register in (commands.register_bake, commands.register_demo, commands.register_view,
+                     commands.register_info,
                      commands.register_convert, commands.register_batch,
                      commands.register_serve):
         register(sub)

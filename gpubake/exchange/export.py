@@ -45,17 +45,31 @@ def _glb(folder: Path, stem: str, mesh: ExportMesh, **_: object) -> list[str]:
     return write_glb(str(folder / f"{stem}.glb"), mesh, solid=_SOLID)
 
 
+def _html(folder: Path, stem: str, mesh: ExportMesh, *, written: tuple[str, ...] = (),
+          viewer_assets: str | None = None, **kw) -> list[str]:
+    """The viewer page of the scene files ``written`` before it (html alone: VRML too)."""
+    from .html import page_scene, write_viewer
+
+    scene = [] if page_scene(written) else [os.path.basename(n)
+                                            for n in _vrml(folder, stem, mesh, **kw)]
+    return [*scene, *write_viewer(folder, stem, [*written, *scene], assets=viewer_assets)]
+
+
 Exporter = Callable[..., list[str]]
-EXPORTERS: dict[str, Exporter] = {"vrml": _vrml, "x3d": _x3d, "x3dv": _x3dv, "gltf": _glb}
+EXPORTERS: dict[str, Exporter] = {"vrml": _vrml, "x3d": _x3d, "x3dv": _x3dv, "gltf": _glb,
+                                  "html": _html}
 FORMATS: tuple[str, ...] = tuple(EXPORTERS)
 
 
 def export(formats: tuple[str, ...], folder: Path, stem: str, mesh: ExportMesh, *,
-           gzip: bool = False, collision: bool = True) -> list[str]:
-    """Write ``mesh`` in every format of ``formats`` into ``folder``; the file names."""
+           gzip: bool = False, collision: bool = True,
+           viewer_assets: str | None = None) -> list[str]:
+    """Write ``mesh`` in every format of ``formats`` into ``folder``; the file names.
+    viewer_assets: npm folder of the viewer page's scripts (html; None: from the CDN)."""
     written: list[str] = []
-    for fmt in formats:
-        names = EXPORTERS[fmt](Path(folder), stem, mesh, gzip=gzip, collision=collision)
+    for fmt in sorted(formats, key=lambda f: f == "html"):  # the page shows the others
+        page = {"written": tuple(written), "viewer_assets": viewer_assets} if fmt == "html" else {}
+        names = EXPORTERS[fmt](Path(folder), stem, mesh, gzip=gzip, collision=collision, **page)
         written += [os.path.basename(str(n)) for n in names]
     return list(dict.fromkeys(written))
 
