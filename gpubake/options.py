@@ -143,6 +143,10 @@ SPECS: tuple[Spec, ...] = (
     Spec("png", "str", "fast", "atlas PNG encoding: fast (zlib 1, up filter; default) or "
          "small (zlib 6, adaptive filters: ~17 % smaller, ~7x slower to write)",
          choices=tuple(PNG_COMPRESSION)),
+    Spec("viewer_assets", "str", None, "html: folder of the npm packages x_ite and three at "
+         "the pinned versions (an `npm install` folder or its node_modules); the page's "
+         "scripts are copied beside it (offline) instead of loaded from jsDelivr",
+         optional=True, metavar="DIR"),
     Spec("gzip", "bool", False, "write .wrz (gzipped VRML) instead of .wrl"),
     Spec("collision", "bool", True, "wrap VRML shapes in Collision { collide FALSE } "
          "(faster loading)", cli="--no-collision", negate=True),
@@ -203,6 +207,7 @@ class BakeOptions:
     check: bool = False
     gzip: bool = False
     collision: bool = True
+    viewer_assets: str | None = None  # npm folder of the viewer page's scripts (html)
     quiet: bool = False
     minimise: MinimiseOptions = field(default_factory=MinimiseOptions)
 
@@ -474,6 +479,9 @@ def _check_rules(o: BakeOptions, given: set[str], style: str = "name") -> None:
     if set_("collision") and "vrml" not in o.formats:
         raise OptionError(f"{lab('collision')} applies to VRML output; add vrml to "
                           f"{lab('format')}")
+    if set_("viewer_assets") and "html" not in o.formats:
+        raise OptionError(f"{lab('viewer_assets')} applies to the viewer page; add html to "
+                          f"{lab('format')}")
     if o.backend == "reference":
         for name in ("gl", "device", "check"):
             if set_(name):
@@ -562,7 +570,8 @@ def _assemble(base: BakeOptions, flat: dict[str, Any], style: str) -> BakeOption
             fc_contours=flat["fc_contours"], fc_quantity=flat["fc_quantity"],
             hdr=flat["hdr"], png=flat["png"], up=flat["up"],
             page_memory_mb=flat["page_memory"], check=flat["check"], gzip=flat["gzip"],
-            collision=flat["collision"], quiet=flat["quiet"])
+            collision=flat["collision"], viewer_assets=flat["viewer_assets"],
+            quiet=flat["quiet"])
     finally:
         _STYLE.reset(token)
 

@@ -23,6 +23,7 @@ from .colour import CHROMATICITIES
 from .colour_driver import Colourer
 from .exchange.export import export
 from .exchange.gltf import load_gltf
+from .exchange.html import check_viewer_assets
 from .exchange.images import EXR_WHITE_LUMINANCE, exr_luminance_header, write_image
 from .exchange.upaxis import turn_scene
 from .falsecolor import illuminance_scene
@@ -163,6 +164,8 @@ def bake(scene_path: str | os.PathLike | Scene, outdir: str | os.PathLike,
 
     t = time.perf_counter()
     table = false_color_table(opts)  # a bad table fails before any work too
+    if opts.viewer_assets is not None:  # so does a viewer-assets folder without the scripts
+        check_viewer_assets(opts.viewer_assets, opts.formats)
     if given is None:
         scene = load_gltf(scene_path)  # validates everything before any work
     else:
@@ -243,7 +246,8 @@ def _bake_into(scene, charts, layout, stage, stem, opts, progress, timings, page
 
     t = time.perf_counter()
     exported = export(opts.formats, stage, stem, export_mesh(scene, final, tuple(files)),
-                      gzip=opts.gzip, collision=opts.collision)
+                      gzip=opts.gzip, collision=opts.collision,
+                      viewer_assets=opts.viewer_assets)
     timings["export"] = time.perf_counter() - t
     progress("export", 1, 1)
     return _report(scene, final, renderer, opts, page_cover, files, hdr_files, spilled,

@@ -1,6 +1,12 @@
-"""The room's outputs are byte-identical to those recorded before the front-end redesign
-(tests/data/room_outputs.json, made by the code of commit 37142b9 on llvmpipe), and every
-front end -- the command line, the Python API, batch -- writes the same bytes."""
+"""The room's outputs are byte-identical to those recorded (tests/data/room_outputs.json,
+llvmpipe, Mesa 22.3.6), and every front end -- the command line, the Python API, batch --
+writes the same bytes.
+
+The record was made by commit 37142b9 and re-recorded when the output legitimately
+changed: the exact ownership rule (66349d4: 60 texels of the formats_1024 pages moved
+one 8-bit step), the legend naming its quantity (9160323), and the +Y-up demo room with a
+new viewpoint and its viewer page (issue 17: every page differs, as the box-projected
+charts follow the axes)."""
 
 from __future__ import annotations
 

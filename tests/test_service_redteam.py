@@ -567,6 +567,8 @@ def test_reference_backend_only_when_allowed(tmp_path):
     assert job_options(allowed, {"backend": "reference"}).backend == "reference"
     with pytest.raises(LimitError, match="limit of 4096"):
         job_options(strict, {"atlas_size": 8192})
+    with pytest.raises(LimitError, match="viewer_assets names a folder on the server"):
+        job_options(allowed, {"format": "vrml,html", "viewer_assets": "/etc"})
 
 
 def test_reference_backend_refused_over_http(tmp_path, gl_ctx):

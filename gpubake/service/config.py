@@ -153,6 +153,9 @@ def job_options(cfg: ServiceConfig, overrides: dict | None):
     if getattr(opts, "false_color", None) not in (None, "generated"):
         raise LimitError("false_color: tables from files are not accepted here; use "
                          "\"generated\" with fc_max, fc_steps, fc_log, fc_palette")
+    if opts.viewer_assets is not None:
+        raise LimitError("viewer_assets names a folder on the server; not accepted here (the "
+                         "viewer page loads its pinned scripts from jsDelivr)")
     if opts.layout.atlas_size > cfg.max_atlas_size:
         raise LimitError(f"atlas_size {opts.layout.atlas_size} is over this service's limit "
                          f"of {cfg.max_atlas_size}")
