@@ -116,6 +116,7 @@ class Camera:
     yfov_rad: float
     aspect: float = 4.0 / 3.0
     name: str = "camera"
+    up_default: bool = False  # the file named no up vector: up is the file's up axis
 
 
 #: ``Scene.path`` of a scene built from arrays in memory (``gpubake.Scene.from_arrays``,

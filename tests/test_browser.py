@@ -457,6 +457,18 @@ class Page:
         self.page.close()
 
 
+def _keep_shots(name: str, shot: np.ndarray, mine: np.ndarray) -> None:
+    """With $GPUBAKE_TEST_SHOTS=DIR, the browser's and the render's pictures go there."""
+    folder = os.environ.get("GPUBAKE_TEST_SHOTS")
+    if folder:
+        from gpubake.exchange.images import write_image
+
+        os.makedirs(folder, exist_ok=True)
+        for tag, img in (("browser", shot), ("render", mine)):
+            write_image(os.path.join(folder, f"{name}_{tag}.png"),
+                        np.asarray(img, np.float32) / 255.0)
+
+
 @pytest.fixture(scope="module")
 def xite_page(browser, xite_url):
     page = Page(browser, xite_url)
@@ -480,7 +492,9 @@ def test_xite_page_matches_render(xite_bake, xite_page):
     assert foreign_entries(out) == []  # a later -o recognises every file
     assert _config(out)["viewer"] == "x_ite"
     mine = render(mesh_from_wrl(out, "room.wrl", report), str(out), W, H, cull_back=True)
-    stats = diff_stats(xite_page.shot(), mine)
+    shot = xite_page.shot()
+    _keep_shots("xite", shot, mine)
+    stats = diff_stats(shot, mine)
     print("X_ITE", json.dumps(stats))
     assert stats["mean"] <= MEAN_MAX and stats["p99"] <= P99_MAX, stats
     missing = [u for u in xite_page.failed if not any(k in u for k in ALLOWED_MISSING)]

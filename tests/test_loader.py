@@ -26,7 +26,9 @@ def test_room_counts(room_path):
     assert names["shade"].ktd == pytest.approx(0.35) and names["shade"].transmissive
     assert names["panel"].emissive and names["panel"].self_luminance == (700.0, 740.0, 840.0)
     assert names["floor"].textured and not names["wall"].textured
-    assert s.camera is not None and s.camera.position == pytest.approx((5.5, 0.5, 1.6))
+    # +Y up, in the middle of the x = 6 wall at eye height, looking along the room
+    assert s.camera is not None and s.camera.position == pytest.approx((5.75, 1.6, -2.0))
+    assert s.camera.up == (0.0, 1.0, 0.0)
 
 
 def test_transform_mirroring_and_normals(tmp_path):

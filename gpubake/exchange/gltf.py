@@ -285,7 +285,8 @@ def _camera(doc: _Doc, walked: list[tuple[int, np.ndarray]]) -> Camera | None:
         return Camera(position=tuple(map(float, extra["position"])),
                       target=tuple(map(float, extra["target"])),
                       up=tuple(map(float, extra.get("up", [0, 1, 0]))),  # glTF: +Y up
-                      yfov_rad=yfov, aspect=w / h, name="extras.camera")
+                      yfov_rad=yfov, aspect=w / h, name="extras.camera",
+                      up_default="up" not in extra)
     return None
 
 

@@ -49,7 +49,10 @@ def turn_camera(cam: Camera | None, up: str) -> Camera | None:
         x, y, z = (float(c) for c in v)
         return (x, z, 0.0 - y)
 
-    return replace(cam, position=turn(cam.position), target=turn(cam.target), up=turn(cam.up))
+    # a camera that named no up vector has the file's up axis: +Z here (turned: +Y)
+    cam_up = (0.0, 0.0, 1.0) if cam.up_default else cam.up
+    return replace(cam, position=turn(cam.position), target=turn(cam.target), up=turn(cam_up),
+                   up_default=False)
 
 
 def turn_scene(scene: Scene, up: str) -> Scene:
