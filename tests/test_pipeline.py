@@ -74,6 +74,7 @@ def test_room_gpu_matches_reference(room_bake):
     assert c["rel_error_p999"] <= TOL.rel_p999, c
     assert c["rel_error_max"] <= TOL.rel_max, c
     assert c["tie_texels"] <= 1e-3 * n and c["tie_rel_error_max"] <= TOL.tie_rel_max, c
+    assert c["below_floor_over_bound"] == 0, c  # texels under the relative floor, absolutely
 
 
 def test_room_report(room_bake, gl_session):

@@ -98,6 +98,7 @@ def check_outputs(out: Path, rep: dict) -> dict:
     assert c["rel_error_max"] <= TOL.rel_max, c
     assert c["tie_texels"] <= max(8.0, 1e-3 * n), c  # adversarial slivers: a few ties
     assert c["tie_rel_error_max"] <= TOL.tie_rel_max, c
+    assert c["below_floor_over_bound"] == 0, c  # texels under the relative floor, absolutely
     return c
 
 
