@@ -19,6 +19,7 @@ from gpubake.cli import main
 from gpubake.layout import Charts
 from gpubake.stages import Layout
 from gpubake.synth import MaterialSpec, MeshSpec, SceneSpec, quad_grid, write_scene
+from tests.helpers.images import read_pixels
 
 gl = pytest.mark.gl
 BAKE = ["--atlas-size", "512", "--texel-size", "0.01", "--hdr", "-q"]
@@ -88,17 +89,6 @@ def test_minimisation_bound_and_savings(two_bakes):
     assert rep0["atlases"]["covered_texels"] > rep["atlases"]["covered_texels"]
 
 
-def _read(path) -> np.ndarray:
-    import OpenImageIO as oiio
-
-    inp = oiio.ImageInput.open(str(path))
-    assert inp is not None, oiio.geterror()
-    try:
-        spec = inp.spec()
-        px = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
-    finally:
-        inp.close()
-    return np.asarray(px, np.float64).reshape(spec.height, spec.width, spec.nchannels)
 
 
 def _sample(img: np.ndarray, fx: np.ndarray, fy: np.ndarray) -> np.ndarray:
@@ -151,9 +141,9 @@ def test_minimised_pages_within_bound_of_full_bake(two_bakes):
 
     def pages(b):
         at = b["report"]["atlases"]
-        hdr = [_read(b["dir"] / f) for f in at["hdr_files"]]
+        hdr = [read_pixels(b["dir"] / f) for f in at["hdr_files"]]
         return ([display(h[..., :3]) for h in hdr], [h[..., 3] > 0 for h in hdr],
-                [_read(b["dir"] / f)[..., :3] * 255 for f in at["files"]])
+                [read_pixels(b["dir"] / f)[..., :3] * 255 for f in at["files"]])
 
     d_full, cov_full, q_full = pages(fu)
     d_min, _, q_min = pages(mn)

@@ -37,6 +37,7 @@ from gpubake.layout import LayoutOptions
 from gpubake.pipeline import BakeOptions, bake
 from gpubake.synth import MaterialSpec, MeshSpec, SceneSpec, TextureSpec, quad_grid, write_scene
 from gpubake.tolerances import TOL
+from tests.helpers.images import read_pixels
 
 pytestmark = pytest.mark.gl
 
@@ -62,32 +63,19 @@ def _nonfinite_paths(obj, path="") -> set[str]:
     return set()
 
 
-def _read(path: Path) -> np.ndarray:
-    import OpenImageIO as oiio
-
-    inp = oiio.ImageInput.open(str(path))
-    assert inp is not None, oiio.geterror()
-    try:
-        spec = inp.spec()
-        px = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
-    finally:
-        inp.close()
-    return np.asarray(px).reshape(spec.height, spec.width, spec.nchannels)
-
-
 def check_outputs(out: Path, rep: dict) -> dict:
     """Everything written is finite; the check block holds the bounds. Returns it."""
     on_disk = json.loads((out / "report.json").read_text())
     assert _nonfinite_paths(on_disk) <= KNOWN_NONFINITE, _nonfinite_paths(on_disk)
     assert on_disk["atlases"]["count"] == rep["atlases"]["count"] >= 1
     for name in rep["atlases"]["hdr_files"]:
-        px = _read(out / name)
+        px = read_pixels(out / name)
         assert px.shape[2] == 4
         assert np.isfinite(px).all(), f"{name}: non-finite texels"
         assert set(np.unique(px[:, :, 3])) <= {0.0, 1.0}
         assert (px[:, :, :3] >= 0).all()
     for name in rep["atlases"]["files"]:
-        px = _read(out / name)
+        px = read_pixels(out / name)
         assert np.isfinite(px).all() and px.min() >= 0 and px.max() <= 1
     assert any(out.glob("*.wrl"))
     c = rep["check"]
@@ -233,7 +221,7 @@ def test_kd_ktd_extremes(tmp_path, kd, ktd):
     out, rep = run(tmp_path, spec)
     check_outputs(out, rep)
     assert rep["atlases"]["count"] == 1
-    px = _read(out / rep["atlases"]["hdr_files"][0])
+    px = read_pixels(out / rep["atlases"]["hdr_files"][0])
     h, w = px.shape[:2]
     cov = (px[:, :, 3] > 0).ravel()
     rgb = px[:, :, :3].reshape(-1, 3)
@@ -319,7 +307,7 @@ def test_single_covered_texel(tmp_path):
     out, rep = run(tmp_path, spec, atlas=64, texel=0.1, padding=1)
     c = check_outputs(out, rep)
     assert c["covered_texels_gpu"]["front"] == c["covered_texels_reference"]["front"] == 1
-    px = _read(out / rep["atlases"]["hdr_files"][0])
+    px = read_pixels(out / rep["atlases"]["hdr_files"][0])
     assert (px[:, :, 3] > 0).sum() == 1
     assert np.allclose(px[:, :, :3][px[:, :, 3] > 0], 0.5 * 123.0 / math.pi, rtol=1e-6)
     s = rep["color"]["statistics"]
@@ -337,9 +325,9 @@ def test_everything_zero(tmp_path):
     out, rep = run(tmp_path, spec)
     check_outputs(out, rep)
     for name in rep["atlases"]["hdr_files"]:
-        assert (_read(out / name)[:, :, :3] == 0).all()
+        assert (read_pixels(out / name)[:, :, :3] == 0).all()
     for name in rep["atlases"]["files"]:
-        assert _read(out / name).max() == 0
+        assert read_pixels(out / name).max() == 0
 
 
 def test_self_luminous_only(tmp_path):
