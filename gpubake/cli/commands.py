@@ -1,4 +1,5 @@
-"""The subcommands: ``bake``, ``demo``, ``view``, ``info``, ``convert``, ``batch``, ``serve``.
+"""The subcommands: ``bake``, ``demo``, ``view``, ``info``, ``convert``, ``illuminate``,
+``batch``, ``serve``.
 
 Each ``register_*`` adds one subparser; each ``cmd_*`` runs it and returns an exit code.
 Errors are raised as :class:`~gpubake.errors.GpubakeError` and reported by
@@ -40,6 +41,12 @@ def register_demo(sub) -> None:
                                    "(gpubake view OUTDIR shows it).")
     add_output(p, required=True)
     add_bake_options(p)
+    p.add_argument("--illuminate", action="store_true",
+                   help="first light the room with Radiance (gpubake illuminate: point lights "
+                        "in its four lamp shades, the window panel) instead of using its "
+                        "stored illuminance; needs pip install 'gpubake[radiance]'")
+    p.add_argument("--illuminate-quality", default=None, metavar="Q",
+                   help="with --illuminate: low, medium or high (default low)")
     p.set_defaults(func=cmd_demo)
 
 
@@ -67,8 +74,31 @@ def cmd_demo(a: argparse.Namespace) -> int:
     if not hasattr(a, "format"):  # the demo's default: also the viewer page
         a.format = DEMO_FORMATS
     scene = resources.files("gpubake.data").joinpath("room.glb")
+    if a.illuminate_quality is not None and not a.illuminate:
+        raise OptionError("--illuminate-quality needs --illuminate")
     with resources.as_file(scene) as path:
-        return _bake(path, a)
+        if not a.illuminate:
+            return _bake(path, a)
+        return _demo_illuminated(Path(path), a)
+
+
+def _demo_illuminated(room: Path, a: argparse.Namespace) -> int:
+    """``demo --illuminate``: the room with lamps (in memory), lit by Radiance into a
+    temporary folder, then baked like the plain demo."""
+    import tempfile
+
+    from ..radiance import IlluminateOptions, demo_lamps, illuminate
+
+    quiet = bool(getattr(a, "quiet", False))
+    opts = IlluminateOptions(quality=a.illuminate_quality or "low",
+                             up=getattr(a, "up", "y"), quiet=quiet)
+    opts.check()
+    with tempfile.TemporaryDirectory(prefix="gpubake-demo-") as tmp:
+        lamps = Path(tmp) / "room_lamps.glb"
+        lamps.write_bytes(demo_lamps(room))
+        lit = Path(tmp) / "room.glb"
+        illuminate(lamps, lit, opts)
+        return _bake(lit, a)
 
 
 # ---------------------------------------------------------------- view
@@ -197,6 +227,80 @@ def cmd_convert(a: argparse.Namespace) -> int:
               f"{len(s['materials'])} materials ({', '.join(s['materials'])}), "
               f"{s['textures']} textures; illuminance ({sides}) of {s['vertices']:,} vertices "
               f"from {s['illuminance']}")
+    return 0
+
+
+# ---------------------------------------------------------------- illuminate
+def register_illuminate(sub) -> None:
+    p = sub.add_parser(
+        "illuminate", help="compute a scene's per-vertex illuminance with Radiance",
+        description="Light a glTF scene with Radiance (rtrace -I at every vertex, both sides "
+                    "of two-sided and transmissive materials) and write it as LIT.glb with "
+                    "_ILLUMINANCE_POS/_NEG in lux, ready for gpubake bake; the report "
+                    "(Radiance command lines, timings) goes to illuminate.json beside it. "
+                    "Light sources: KHR_lights_punctual point/spot/directional lights "
+                    "(candela, lux), extras.ies on a light node (ies2rad), self-luminous "
+                    "materials (extras.self_luminance, cd/m2), an optional sky. Needs "
+                    "pip install 'gpubake[radiance]'.")
+    p.add_argument("scene", help="input .glb or .gltf (glTF 2.0, docs/SCENE_FORMAT.md; "
+                                 "_ILLUMINANCE_* optional: they are replaced)")
+    p.add_argument("-o", "--output", required=True, metavar="LIT.glb",
+                   help="the lit scene (.glb); never an input of the scene")
+    p.add_argument("--quality", default="medium", choices=["low", "medium", "high"],
+                   help="rtrace presets like Radiance's rad: low (-ab 3 -ad 256 -aa .25), "
+                        "medium (-ab 5 -ad 512 -aa .15), high (-ab 7 -ad 1024 -aa .1) "
+                        "(default medium)")
+    for flag, dest, kind, what in (
+            ("--ab", "ab", int, "ambient bounces"),
+            ("--aa", "aa", float, "ambient accuracy (0: no irradiance cache, pure Monte Carlo)"),
+            ("--ar", "ar", int, "ambient resolution"),
+            ("--ad", "ad", int, "ambient divisions"),
+            ("--as", "as_", int, "ambient super-samples")):
+        p.add_argument(flag, type=kind, default=None, dest=dest,
+                       metavar="N" if kind is int else "X",
+                       help=f"rtrace {flag[1:]}: {what} (default: the --quality preset's)")
+    p.add_argument("--rtrace-args", default="", metavar="ARGS",
+                   help="more rtrace options, appended last, e.g. \"-ds .05 -dj .7\"")
+    sky = p.add_mutually_exclusive_group()
+    sky.add_argument("--sky", default=None, metavar="CMD",
+                     help="a sky by a Radiance generator, e.g. \"gensky 3 21 12 +s\" or "
+                          "\"gendaylit 6 21 12 -W 800 120\" (zenith = the scene's up axis, "
+                          "north = -Z of a +Y-up scene)")
+    sky.add_argument("--gendaylit", default=None, metavar="ARGS",
+                     help="the same as --sky \"gendaylit ARGS\"")
+    p.add_argument("--up", default="y", choices=["y", "z"],
+                   help="the scene's up axis, where a sky's zenith is (default y, glTF)")
+    p.add_argument("--split-angle", type=float, default=30.0, metavar="DEG",
+                   help="a vertex whose faces' normals differ by more than DEG gets one "
+                        "vertex per group of faces (a box corner: one per face; default 30)")
+    p.add_argument("--offset", type=float, default=None, metavar="M",
+                   help="sample points this far off the surface (default 1e-5 x the scene's "
+                        "diagonal, at least 1e-5 m)")
+    p.add_argument("--point-radius", type=float, default=0.001, metavar="M",
+                   help="radius of the light spheres of point and spot lights (default "
+                        "0.001 m)")
+    p.add_argument("--processes", type=int, default=None, metavar="N",
+                   help="rtrace -n (default: the CPUs available)")
+    p.add_argument("--report", default=None, metavar="PATH",
+                   help="the JSON report (default illuminate.json beside the output)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an output or report file gpubake did not write (never an "
+                        "input)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress output")
+    p.set_defaults(func=cmd_illuminate)
+
+
+def cmd_illuminate(a: argparse.Namespace) -> int:
+    from ..radiance import IlluminateOptions, illuminate
+
+    sky = a.sky if a.sky is not None else (f"gendaylit {a.gendaylit}"
+                                           if a.gendaylit is not None else None)
+    opts = IlluminateOptions(quality=a.quality, ab=a.ab, aa=a.aa, ar=a.ar, ad=a.ad,
+                             as_=a.as_, rtrace_args=a.rtrace_args, sky=sky, up=a.up,
+                             split_angle=a.split_angle, offset=a.offset,
+                             point_radius=a.point_radius, processes=a.processes,
+                             quiet=a.quiet)
+    illuminate(a.scene, a.output, opts, report=a.report, overwrite=a.overwrite)
     return 0
 
 

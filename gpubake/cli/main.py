@@ -32,7 +32,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for register in (commands.register_bake, commands.register_demo, commands.register_view,
                      commands.register_info,
-                     commands.register_convert, commands.register_batch,
+                     commands.register_convert, commands.register_illuminate,
+                     commands.register_batch,
                      commands.register_serve):
         register(sub)
     return ap
