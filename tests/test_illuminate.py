@@ -646,3 +646,25 @@ def test_demo_illuminate_bakes(tmp_path, gl_ctx):
     assert main(["demo", "--illuminate", "-o", str(tmp_path / "demo"), "-q",
                  "--atlas-size", "512"]) == 0
     assert (tmp_path / "demo" / "room.wrl").is_file()
+
+
+def test_output_passes_the_gltf_validator(tmp_path):
+    """No error and no warning from the Khronos validator (.ci/run installs it); the
+    replaced _ILLUMINANCE_* and the split box's old accessors are only 'unused' infos."""
+    import os
+    import shutil
+    import subprocess
+
+    root = Path(__file__).resolve().parent.parent
+    node = shutil.which("node")
+    env = dict(os.environ, NODE_PATH=os.pathsep.join(
+        p for p in (str(root / ".ci" / "node_modules"), os.environ.get("NODE_PATH")) if p))
+    if node is None or subprocess.run([node, "-e", "require('gltf-validator')"], env=env,
+                                      capture_output=True).returncode != 0:
+        pytest.skip("node or the npm package gltf-validator missing (.ci/run installs it)")
+    _, out = run(tmp_path, textured_room(tmp_path), quality="low", ab=0)
+    r = subprocess.run([node, str(root / "tests" / "gltf_validate.mjs"), str(out)], env=env,
+                       capture_output=True, text=True, timeout=120)
+    issues = json.loads(r.stdout)["issues"]
+    assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, issues["messages"]
+    assert {m["code"] for m in issues["messages"]} <= {"UNUSED_OBJECT"}
