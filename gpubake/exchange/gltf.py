@@ -46,6 +46,33 @@ MAX_NODE_INSTANCES = 1_000_000  # node visits when flattening (a shared node cou
 _Doc = Container  # the read document (container.py: GLB/JSON, URIs, buffers)
 
 
+
+def node_primitives(doc, walked):
+    """Every primitive the walked nodes draw, in walk order: (node index, world matrix,
+    mesh index, mesh name, primitive index, primitive, "mesh 'NAME' (index I), primitive
+    P" for messages). The one loop over placed primitives (the loader's and the
+    Radiance lighting's)."""
+    for ni, m in walked:
+        node = doc.json["nodes"][ni]
+        if "mesh" not in node:
+            continue
+        mesh_i = node["mesh"]
+        mesh = doc.get("meshes", mesh_i, f"node {ni}")
+        mname = str(mesh.get("name", f"mesh{mesh_i}"))
+        for pi, prim in enumerate(mesh.get("primitives", [])):
+            yield ni, m, mesh_i, mname, pi, prim, f"mesh {mname!r} (index {mesh_i}), primitive {pi}"
+
+
+def read_indices(doc, prim: dict, where: str) -> np.ndarray | None:
+    """A primitive's indices as int64 (None when it has none: non-indexed)."""
+    if "indices" not in prim:
+        return None
+    idx = _accessor(doc, prim["indices"], f"{where}, indices")
+    if idx.shape[1] != 1 or idx.dtype.kind not in "ui":
+        raise SceneDataError(f"{doc.path}: {where}: indices must be unsigned SCALAR")
+    return idx[:, 0].astype(np.int64)
+
+
 def _accessor(doc: _Doc, index: Any, where: str) -> np.ndarray:
     acc = doc.get("accessors", index, where)
     ctype = acc.get("componentType")
@@ -428,60 +455,47 @@ def load_gltf(path: str | os.PathLike) -> Scene:
     skipped: list[str] = []
     first = 0
     used_tex: dict[int, int] = {}
-    for ni, m in walked:
+    for ni, m, mesh_i, mname, pi, prim, where in node_primitives(doc, walked):
         node = doc.json["nodes"][ni]
-        if "mesh" not in node:
+        mode = prim.get("mode", 4)
+        if mode != 4:
+            skipped.append(f"{where}: mode {mode} is not TRIANGLES, skipped")
             continue
-        mesh_i = node["mesh"]
-        mesh = doc.get("meshes", mesh_i, f"node {ni}")
-        mname = str(mesh.get("name", f"mesh{mesh_i}"))
-        for pi, prim in enumerate(mesh.get("primitives", [])):
-            where = f"mesh {mname!r} (index {mesh_i}), primitive {pi}"
-            mode = prim.get("mode", 4)
-            if mode != 4:
-                skipped.append(f"{where}: mode {mode} is not TRIANGLES, skipped")
-                continue
-            attrs = prim.get("attributes", {})
-            for req in ("POSITION", "_ILLUMINANCE_POS"):
-                if req not in attrs:
-                    raise SceneDataError(f"{doc.path}: {where}: missing attribute {req}")
-            data = {}
-            for name in ATTRIBUTES:
-                if name in attrs:
-                    arr = _accessor(doc, attrs[name], f"{where}, attribute {name}")
-                    data[name] = check_attribute(where_file, where, name, arr)
-            idx = None
-            if "indices" in prim:
-                idx = _accessor(doc, prim["indices"], f"{where}, indices")
-                if idx.shape[1] != 1 or idx.dtype.kind not in "ui":
-                    raise SceneDataError(f"{doc.path}: {where}: indices must be unsigned SCALAR")
-                idx = idx[:, 0].astype(np.int64)
-            tri = check_primitive(where_file, where, data, idx)
-            if "material" in prim:
-                mi = prim["material"]
-                doc.get("materials", mi, where)
-            else:
-                if default_mat is None:
-                    default_mat = len(mats)
-                    mats.append(Material(name="default"))
-                    tex_of.append(-1)
-                mi = default_mat
-            if tex_of[mi] >= 0 and "TEXCOORD_0" not in data:
-                raise SceneDataError(f"{doc.path}: {where}: material {mi} ({mats[mi].name!r}) is "
-                                     "textured but the primitive has no TEXCOORD_0")
-            if tex_of[mi] >= 0:
-                used_tex.setdefault(tex_of[mi], len(used_tex))
-            piece = place_primitive(data, tri, m)  # to world space
-            t = piece["positions"].shape[0]
-            pieces.append(piece)
-            material_of.append(mi)
-            nname = node.get("name")
-            infos.append(MeshInfo(
-                name=str(nname or mname), mesh_index=mesh_i, primitive_index=pi, node_index=ni,
-                material=mi, first_triangle=first, triangle_count=t,
-                has_uv0="TEXCOORD_0" in data, has_uv1="TEXCOORD_1" in data,
-                has_e_neg="_ILLUMINANCE_NEG" in data))
-            first += t
+        attrs = prim.get("attributes", {})
+        for req in ("POSITION", "_ILLUMINANCE_POS"):
+            if req not in attrs:
+                raise SceneDataError(f"{doc.path}: {where}: missing attribute {req}")
+        data = {}
+        for name in ATTRIBUTES:
+            if name in attrs:
+                arr = _accessor(doc, attrs[name], f"{where}, attribute {name}")
+                data[name] = check_attribute(where_file, where, name, arr)
+        tri = check_primitive(where_file, where, data, read_indices(doc, prim, where))
+        if "material" in prim:
+            mi = prim["material"]
+            doc.get("materials", mi, where)
+        else:
+            if default_mat is None:
+                default_mat = len(mats)
+                mats.append(Material(name="default"))
+                tex_of.append(-1)
+            mi = default_mat
+        if tex_of[mi] >= 0 and "TEXCOORD_0" not in data:
+            raise SceneDataError(f"{doc.path}: {where}: material {mi} ({mats[mi].name!r}) is "
+                                 "textured but the primitive has no TEXCOORD_0")
+        if tex_of[mi] >= 0:
+            used_tex.setdefault(tex_of[mi], len(used_tex))
+        piece = place_primitive(data, tri, m)  # to world space
+        t = piece["positions"].shape[0]
+        pieces.append(piece)
+        material_of.append(mi)
+        nname = node.get("name")
+        infos.append(MeshInfo(
+            name=str(nname or mname), mesh_index=mesh_i, primitive_index=pi, node_index=ni,
+            material=mi, first_triangle=first, triangle_count=t,
+            has_uv0="TEXCOORD_0" in data, has_uv1="TEXCOORD_1" in data,
+            has_e_neg="_ILLUMINANCE_NEG" in data))
+        first += t
     if not infos:
         raise SceneDataError(f"{doc.path}: the scene has no triangle primitives")
     # textures: decode only those used by some material

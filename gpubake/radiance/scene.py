@@ -304,42 +304,29 @@ def read_scene(path: str | Path) -> LightScene:
             f"{instances[ni]} times by the node graph; a vertex attribute cannot hold one "
             "illuminance per instance: flatten the scene first (one node per placed mesh)")
     prims: list[Prim] = []
-    for ni, m in walked:
+    for ni, m, mesh_i, mname, pi, prim, where in G.node_primitives(doc, walked):
         node = doc.json["nodes"][ni]
-        if "mesh" not in node:
+        if prim.get("mode", 4) != 4:
+            warnings.append(f"{where}: mode {prim.get('mode')} is not TRIANGLES: not lit, "
+                            "not an occluder")
             continue
-        mesh_i = node["mesh"]
-        mesh = doc.get("meshes", mesh_i, f"node {ni}")
-        mname = str(mesh.get("name", f"mesh{mesh_i}"))
-        for pi, prim in enumerate(mesh.get("primitives", [])):
-            where = f"mesh {mname!r} (index {mesh_i}), primitive {pi}"
-            if prim.get("mode", 4) != 4:
-                warnings.append(f"{where}: mode {prim.get('mode')} is not TRIANGLES: not lit, "
-                                "not an occluder")
-                continue
-            attrs = prim.get("attributes", {})
-            if "POSITION" not in attrs:
-                raise SceneDataError(f"{doc.path}: {where}: missing attribute POSITION")
-            data = {}
-            for name in ("POSITION", "NORMAL"):
-                if name in attrs:
-                    arr = G._accessor(doc, attrs[name], f"{where}, attribute {name}")
-                    data[name] = G.check_attribute(where_file, where, name, arr)
-            idx = None
-            if "indices" in prim:
-                idx = G._accessor(doc, prim["indices"], f"{where}, indices")
-                if idx.shape[1] != 1 or idx.dtype.kind not in "ui":
-                    raise SceneDataError(f"{doc.path}: {where}: indices must be unsigned SCALAR")
-                idx = idx[:, 0].astype(np.int64)
-            tri = G.check_primitive(where_file, where, data, idx)
-            mi = prim.get("material")
-            if mi is not None:
-                doc.get("materials", mi, where)
-            pw = data["POSITION"] @ m[:3, :3].T + m[:3, 3]
-            flip, nw = face_sides(pw, tri, m, data.get("NORMAL"))
-            prims.append(Prim(node=ni, mesh=mesh_i, prim=pi, name=str(node.get("name") or mname),
-                              material=mi, positions=pw, normals=nw, tri=tri, flip=flip,
-                              indexed="indices" in prim))
+        attrs = prim.get("attributes", {})
+        if "POSITION" not in attrs:
+            raise SceneDataError(f"{doc.path}: {where}: missing attribute POSITION")
+        data = {}
+        for name in ("POSITION", "NORMAL"):
+            if name in attrs:
+                arr = G._accessor(doc, attrs[name], f"{where}, attribute {name}")
+                data[name] = G.check_attribute(where_file, where, name, arr)
+        tri = G.check_primitive(where_file, where, data, G.read_indices(doc, prim, where))
+        mi = prim.get("material")
+        if mi is not None:
+            doc.get("materials", mi, where)
+        pw = data["POSITION"] @ m[:3, :3].T + m[:3, 3]
+        flip, nw = face_sides(pw, tri, m, data.get("NORMAL"))
+        prims.append(Prim(node=ni, mesh=mesh_i, prim=pi, name=str(node.get("name") or mname),
+                          material=mi, positions=pw, normals=nw, tri=tri, flip=flip,
+                          indexed="indices" in prim))
     if not prims:
         raise SceneDataError(f"{doc.path}: the scene has no triangle primitives")
     lights = _lights(doc, walked, warnings)
