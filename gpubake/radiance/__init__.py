@@ -16,6 +16,7 @@ with Radiance" lists inputs, units, simplifications and options.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import math
@@ -324,11 +325,32 @@ def _ies(light, li: int, rot: np.ndarray, tools: R.Tools, work: Path, log: list[
                       what=str(light.ies)).decode("utf-8", "replace")
 
 
+@contextlib.contextmanager
+def _work_dir(keep: str | os.PathLike | None):
+    """Radiance's working folder: a temporary one, or ``keep`` (new or empty: a stale
+    ambient file would be reused by rtrace), left in place."""
+    if keep is None:
+        with tempfile.TemporaryDirectory(prefix="gpubake-illuminate-") as tmp:
+            yield Path(tmp)
+        return
+    keep = Path(keep)
+    if keep.exists() and (not keep.is_dir() or any(keep.iterdir())):
+        raise OptionError(f"keep_dir {keep}: expected a new or empty folder")
+    keep.mkdir(parents=True, exist_ok=True)
+    yield keep.resolve()
+
+
 def illuminate(scene_path: str | os.PathLike, output: str | os.PathLike,
                opts: IlluminateOptions | None = None, *, report: str | os.PathLike | None = None,
-               overwrite: bool = False, progress_stream=None) -> dict:
+               overwrite: bool = False, progress_stream=None,
+               keep_dir: str | os.PathLike | None = None) -> dict:
     """Light ``scene_path`` with Radiance and write ``output`` (.glb) and its report
     (``illuminate.json`` beside it unless ``report``); returns the report.
+
+    keep_dir: a new (or empty) folder to do Radiance's work in and keep afterwards
+    (``scene.rad``, ``scene.oct``, ``ambient.amb``, IES conversions; the report's
+    ``work_dir``), e.g. to render the same description with ``rpict``; by default a
+    temporary folder, removed.
 
     Raises :class:`~gpubake.errors.OptionError` (exit 2) for bad options, a missing
     ``pyradiance`` or a refused output; the loader's errors for a bad scene;
@@ -392,8 +414,7 @@ def illuminate(scene_path: str | os.PathLike, output: str | os.PathLike,
         args += [f"-{key}", str(int(v)) if key in _INT_KEYS else R._g(v)]
     args += ["-n", str(procs)]
     log: list[dict] = []
-    with tempfile.TemporaryDirectory(prefix="gpubake-illuminate-") as tmp:
-        work = Path(tmp)
+    with _work_dir(keep_dir) as work:
         t = time.perf_counter()
         octree, counts = describe(scene, opts, eps, tools, work, log)
         timings["describe"] = time.perf_counter() - t
@@ -488,6 +509,7 @@ def illuminate(scene_path: str | os.PathLike, output: str | os.PathLike,
         },
         "timings_s": {k: round(v, 3) for k, v in timings.items()},
         "warnings": warnings,
+        **({"work_dir": str(keep_dir)} if keep_dir is not None else {}),
     }
     write_json_atomic(report_path, doc)
     prog.say(f"wrote {output} ({len(glb):,} bytes) and {report_path}: E+ "
