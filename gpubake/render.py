@@ -140,6 +140,10 @@ def render(
 ):
     """Render ``mesh`` unlit from ``camera`` (default ``mesh.camera``).
 
+    gpubake's exports are ``solid`` (a two-sided surface is two faces, one reversed, at
+    the same depth): pass ``cull_back=True`` to see what a viewer shows; without it the
+    unlit other side can win the depth ties.
+
     pages: the page images ((H, W, 3) arrays in [0, 1], or uint8) or the folder
     holding ``mesh.page_files``. background: colour where no face is hit (the
     VRML/X3D writers emit a black Background; view3dscene shows glTF scenes on
