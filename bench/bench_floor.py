@@ -1,0 +1,255 @@
+"""The machine's floor for a bake's page work, side by side with a real bake (issue 16).
+
+    python bench/bench_floor.py [--halls 27] [--subdiv 2] [--quick] [--repeat 1]
+                                [--timeout 1200] [--cache DIR] [--keep DIR] [--json F]
+
+Scene: :func:`gpubake.scenegen.generate_halls` (the "hall building": tiled floor
+texture at 560 texels/m, textured table and painting, translucent shades, a
+self-luminous panel, TEXCOORD_1 given; ``--halls 27 --subdiv 2`` = 1.05 M triangles,
+160 pages of 2048^2). ``--quick``: 2 halls, subdiv 1 (a smoke run).
+
+1. **Wall**: ``python -m gpubake bake SCENE -o OUT`` with default options, in a child
+   process (``--repeat`` runs, median), end-to-end wall time including interpreter start
+   and load; the stage timings, pages and covered texels come from its ``report.json``,
+   the peak RSS from the child's ``ru_maxrss``.
+2. **Floor**, in this process, after the bake, for every page size the bake used:
+   (a) fill a whole page with the luminance arithmetic of the bake
+   (``bench/ceiling.frag`` through :class:`bench_bake.Ceiling`: two page-sized triangles
+   into the baker's own RGBA32F + R32I framebuffer, the TEXTURED variant of the floor
+   material: barycentrics, interpolation, bilinear texture with wrap, the L formula; no
+   coverage emulation), (b) read the RGBA32F attachment back as float (``read_into``
+   a preallocated array, as ``GLBaker`` does; the R32I owner read is printed apart and
+   not in the floor), (c) encode each of the bake's own pages (its ``atlas_NNN.png``,
+   decoded) as PNG with :func:`gpubake.exchange.images.write_image` (``--png fast``,
+   the default). floor = sum over pages of a + b + c; medians of 3 after a warm-up.
+
+Printed: floor s/page, wall s/page, floor/wall, machine, commit, stage timings.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+if str(HERE) not in sys.path:
+    sys.path.insert(0, str(HERE))
+
+from bench_bake import (  # noqa: E402
+    Ceiling,
+    add_json_args,
+    emit,
+    fmt_table,
+    machine,
+    median,
+    print_saved,
+    renderer,
+    set_lp_threads,
+)
+
+STAGES = ("load", "layout", "bake", "color", "minimise", "pack", "export")
+
+
+def hall_scene(halls: int, subdiv: int, cache: Path) -> tuple[Path, dict]:
+    from dataclasses import asdict
+
+    from gpubake import scenegen
+
+    cache.mkdir(parents=True, exist_ok=True)
+    path = cache / f"halls_h{halls}_s{subdiv}.glb"
+    meta = path.with_suffix(".json")
+    if path.exists() and meta.exists():
+        return path, json.loads(meta.read_text())
+    t = time.perf_counter()
+    info = asdict(scenegen.generate_halls(path, halls=halls, subdiv=subdiv))
+    info["generate_s"] = time.perf_counter() - t
+    meta.write_text(json.dumps(info))
+    return path, info
+
+
+def bake_cli(scene: Path, out: Path, timeout: float) -> dict:
+    """One end-to-end ``gpubake bake`` in a child process."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    cmd = [sys.executable, "-m", "gpubake", "bake", str(scene), "-o", str(out), "--overwrite"]
+    t = time.perf_counter()
+    try:
+        subprocess.run(cmd, env=env, check=True, timeout=timeout, stdout=subprocess.DEVNULL)
+    except subprocess.TimeoutExpired:
+        return {"error": f"timed out after {timeout:.0f} s"}
+    except subprocess.CalledProcessError as exc:
+        return {"error": f"exit code {exc.returncode}"}
+    wall = time.perf_counter() - t
+    rep = json.loads((out / "report.json").read_text())
+    at = rep["atlases"]
+    return {"wall": wall, "timings": rep["timings_s"], "pages": at["count"],
+            "sizes": [list(s) for s in at["sizes"]], "covered": at["covered_texels"],
+            "utilisation": at.get("utilisation_overall"),
+            "triangles": rep["input"].get("triangles"),
+            "rss_children_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024}
+
+
+def page_pngs(out: Path) -> list[Path]:
+    return sorted(p for p in out.rglob("atlas_*.png"))
+
+
+def floor(scene_path: Path, sizes: list[tuple[int, int]], pngs: list[Path],
+          reps: int = 3) -> dict:
+    """(a) fill + (b) float read-back per page size, (c) PNG encode of every real page."""
+    import numpy as np
+    import OpenImageIO as oiio
+
+    from gpubake.exchange.gltf import load_gltf
+    from gpubake.exchange.images import write_image
+    from gpubake.gl.bake import GLBaker
+    from gpubake.gl.session import shared_session
+
+    scene = load_gltf(str(scene_path))
+    session = shared_session()
+    ctx = session.make_current()
+    baker = GLBaker(session, scene.materials, scene.textures)
+    ceil = Ceiling(ctx, baker)
+    mat = next(i for i, m in enumerate(scene.materials) if m.name == "floor_tiles")
+    per_size = {}
+    for size in sorted(set(sizes)):
+        ceil.fill(size, mat)  # warm-up: compile, texture upload, framebuffer
+        fills = [ceil.fill(size, mat) for _ in range(reps)]
+        rgba = np.empty((size[1], size[0], 4), np.float32)
+        lum_reads = []
+        for _ in range(reps):
+            ctx.finish()
+            t = time.perf_counter()
+            baker._lum.read_into(rgba)
+            lum_reads.append(time.perf_counter() - t)
+        owner_reads = []
+        for _ in range(reps):
+            t = time.perf_counter()
+            baker._owner.read()
+            owner_reads.append(time.perf_counter() - t)
+        per_size[f"{size[0]}x{size[1]}"] = {
+            "fill_s": median([a for a, _ in fills]), "read_float_s": median(lum_reads),
+            "read_owner_s": median(owner_reads)}
+    baker.release()
+    encodes = []
+    with tempfile.TemporaryDirectory(prefix="gpubake-floor-") as d:
+        for p in pngs:
+            inp = oiio.ImageInput.open(str(p))
+            px = inp.read_image(format=oiio.UINT8)
+            inp.close()
+            dst = str(Path(d) / p.name)
+            ts = []
+            for _ in range(reps if len(pngs) <= 8 else 1):
+                t = time.perf_counter()
+                write_image(dst, px, png="fast")
+                ts.append(time.perf_counter() - t)
+            encodes.append(median(ts))
+    fill = sum(per_size[f"{w}x{h}"]["fill_s"] for w, h in sizes)
+    read = sum(per_size[f"{w}x{h}"]["read_float_s"] for w, h in sizes)
+    enc = sum(encodes)
+    return {"per_size": per_size, "fill_s": fill, "read_float_s": read, "encode_s": enc,
+            "encode_pages": len(encodes), "total_s": fill + read + enc}
+
+
+def run(halls: int, subdiv: int, repeat: int, timeout: float, cache: Path,
+        keep: Path | None) -> dict:
+    scene, info = hall_scene(halls, subdiv, cache)
+    runs = []
+    with tempfile.TemporaryDirectory(prefix="gpubake-floor-bake-") as d:
+        out = keep or Path(d) / "out"
+        for i in range(repeat):
+            print(f"  bake {i + 1}/{repeat}: {info['triangles']:,} triangles", file=sys.stderr)
+            r = bake_cli(scene, out, timeout)
+            runs.append(r)
+            if "error" in r:
+                return {"machine": {**machine(), "renderer": renderer()}, "scene": info,
+                        "error": r["error"]}
+            print(f"    {r['wall']:.1f} s, {r['pages']} pages", file=sys.stderr)
+        pngs = page_pngs(out)
+        sizes = [tuple(s) for s in runs[0]["sizes"]]
+        print(f"  floor: {len(sizes)} pages, {len(pngs)} PNGs", file=sys.stderr)
+        fl = floor(scene, sizes, pngs)
+    pages = runs[0]["pages"]
+    wall = median([r["wall"] for r in runs])
+    timings = {s: median([r["timings"].get(s, 0.0) for r in runs])
+               for s in (*STAGES, "total")}
+    return {"machine": {**machine(), "renderer": renderer()}, "scene": info,
+            "halls": halls, "subdiv": subdiv, "pages": pages, "covered": runs[0]["covered"],
+            "utilisation": runs[0]["utilisation"], "walls": [r["wall"] for r in runs],
+            "wall_s": wall, "timings": timings, "floor": fl,
+            "floor_per_page": fl["total_s"] / pages, "wall_per_page": wall / pages,
+            "ratio": fl["total_s"] / wall,
+            "rss_children_mb": max(r["rss_children_mb"] for r in runs)}
+
+
+def tables(res: dict) -> str:
+    m = res["machine"]
+    out = [f"{m.get('cpu', '?')}, {m['cpus']} cores, {m['renderer']}, "
+           f"LP_NUM_THREADS={m['LP_NUM_THREADS']}, load {m.get('loadavg')}, {m['date']}, "
+           f"gpubake {m.get('commit', '?')}"]
+    sc = res["scene"]
+    if "error" in res:
+        return "\n".join(out + [f"bake failed: {res['error']}"])
+    fl = res["floor"]
+    n = res["pages"]
+    out.append(fmt_table(
+        ["scene", "triangles", "pages", "covered texels", "utilisation", "wall s (runs)",
+         "wall s/page", "floor s/page", "floor / wall", "peak RSS MB (bake)"],
+        [[f"{res['halls']} halls x subdiv {res['subdiv']}", sc["triangles"], n,
+          res["covered"], f"{100 * (res['utilisation'] or 0):.1f} %",
+          " / ".join(f"{w:.1f}" for w in res["walls"]), res["wall_per_page"],
+          res["floor_per_page"], f"{res['ratio']:.2f}", res["rss_children_mb"]]],
+        "**Floor vs wall (end-to-end `gpubake bake`, default options)**"))
+    rows = [[k, v["fill_s"], v["read_float_s"], v["read_owner_s"]]
+            for k, v in fl["per_size"].items()]
+    out.append(fmt_table(["page size", "(a) fill s", "(b) RGBA32F read s",
+                          "R32I owner read s (not in the floor)"], rows,
+                         "**Floor per page size (median of 3)**"))
+    out.append(fmt_table(
+        ["part", "total s", "s/page"],
+        [["(a) fill", fl["fill_s"], fl["fill_s"] / n],
+         ["(b) float read-back", fl["read_float_s"], fl["read_float_s"] / n],
+         [f"(c) PNG encode (fast) of the {fl['encode_pages']} real pages", fl["encode_s"],
+          fl["encode_s"] / n],
+         ["floor", fl["total_s"], fl["total_s"] / n]], "**Floor parts**"))
+    t = res["timings"]
+    out.append(fmt_table([*STAGES, "total (report)", "wall (CLI)"],
+                         [[*(t.get(s, 0.0) for s in STAGES), t["total"], res["wall_s"]]],
+                         "**Stage timings of the bake (report.json, s; median)**"))
+    return "\n".join(out)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--halls", type=int, default=27)
+    ap.add_argument("--subdiv", type=int, default=2)
+    ap.add_argument("--quick", action="store_true", help="2 halls, subdiv 1 (smoke run)")
+    ap.add_argument("--repeat", type=int, default=1, help="bake runs (median)")
+    ap.add_argument("--timeout", type=float, default=1200.0)
+    ap.add_argument("--cache", type=Path,
+                    default=Path(tempfile.gettempdir()) / "gpubake-bench")
+    ap.add_argument("--keep", type=Path, help="bake into this folder and keep it")
+    add_json_args(ap)
+    a = ap.parse_args(argv)
+    if print_saved(a, tables):
+        return 0
+    if a.quick:
+        a.halls, a.subdiv = 2, 1
+    print(f"LP_NUM_THREADS={set_lp_threads()}")
+    res = run(a.halls, a.subdiv, a.repeat, a.timeout, a.cache, a.keep)
+    emit(res, tables, a.json)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
