@@ -13,8 +13,11 @@
 * Density (texels per metre) per chart: ``1 / texel_size`` for untextured
   charts; for textured ones at least the source texture's own density
   (``sqrt(texture pixels covered / 3-D area)``, max over the chart's
-  triangles), so the texture is not blurred. Clamped (with a warning) so a
-  chart fits a page.
+  triangles), so the texture is not blurred.
+* Charts larger than a page are split into pieces that fit one, at the same
+  density (:func:`split_charts`; faces go whole to a piece, the pieces' boxes may
+  overlap, each on whole texels of the chart's grid); only a piece that is a
+  single face larger than a page is capped, with a warning.
 """
 
 from __future__ import annotations
@@ -280,6 +283,79 @@ def _uv1_charts(uv1: np.ndarray, pos: np.ndarray, density: float) -> tuple[np.nd
     return uv1 * scale[lab][:, None, None], lab
 
 
+def _boxes(uv: np.ndarray, chart: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 2) min and max corner of each chart's texel box."""
+    cmin = np.full((n, 2), np.inf)
+    cmax = np.full((n, 2), -np.inf)
+    flat_c = np.repeat(chart, uv.shape[1])
+    np.minimum.at(cmin, flat_c, uv.reshape(-1, 2))
+    np.maximum.at(cmax, flat_c, uv.reshape(-1, 2))
+    return cmin, cmax
+
+
+def _split_pieces(uv: np.ndarray, limit: int) -> list[np.ndarray]:
+    """Faces of one chart (uv (f, 3, 2) full-density texels) grouped into pieces whose
+    boxes fit ``limit - 2`` texels, each box starting on a whole texel of the chart's
+    grid (so pieces keep the chart's texel centres, and the texels along a cut are
+    evaluated at the same points in both pieces).
+
+    Faces go whole to the piece their centroid falls in: a box too large is cut into
+    equal slabs along its longer side, on whole texels, recursively; a box whose
+    centroids all fall in one slab is halved by centroid rank. A single face larger
+    than a page stays alone in its piece (the caller caps it)."""
+    gmin = uv.reshape(-1, 2).min(axis=0)
+    cent = uv.mean(axis=1)
+    fit = limit - 2  # one texel of slack: a mirrored (negative side) piece floors the other way
+    out: list[np.ndarray] = []
+    stack = [np.arange(uv.shape[0])]
+    while stack:
+        idx = stack.pop()
+        pts = uv[idx].reshape(-1, 2)
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        ext = hi - (gmin + np.floor(lo - gmin))
+        if ext.max() <= fit or idx.size == 1:
+            out.append(idx)
+            continue
+        ax = int(np.argmax(ext))
+        k = max(2, int(np.ceil(ext[ax] / (fit - 1))))
+        cuts = gmin[ax] + np.floor(lo[ax] - gmin[ax] + (hi[ax] - lo[ax]) * np.arange(1, k) / k)
+        slab = np.searchsorted(cuts, cent[idx, ax], side="right")
+        parts = [idx[slab == j] for j in range(k)]
+        parts = [q for q in parts if q.size]
+        if len(parts) < 2:
+            order = idx[np.argsort(cent[idx, ax], kind="stable")]
+            parts = [order[:order.size // 2], order[order.size // 2:]]
+        stack.extend(parts[::-1])
+    return sorted(out, key=lambda q: int(q[0]))
+
+
+def split_charts(uv: np.ndarray, chart: np.ndarray, n: int,
+                 limit: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """Split the charts whose box exceeds ``limit - 1`` texels into pieces that fit a
+    page at the same density (:func:`_split_pieces`). Returns (new chart label of each
+    face, (C',) parent chart of each chart, number of charts split). The first piece
+    keeps its chart's index, the other pieces are appended."""
+    cmin, cmax = _boxes(uv, chart, n)
+    over = np.nonzero((cmax - cmin).max(axis=1) > limit - 1)[0]
+    parent = list(range(n))
+    if not over.size:
+        return chart, np.asarray(parent, np.int64), 0
+    order = np.argsort(chart, kind="stable")
+    bounds = np.searchsorted(chart[order], np.arange(n + 1))
+    chart = chart.copy()
+    nsplit = 0
+    for c in over:
+        faces = order[bounds[c]:bounds[c + 1]]
+        pieces = _split_pieces(uv[faces], limit)
+        if len(pieces) < 2:
+            continue
+        nsplit += 1
+        for q in pieces[1:]:
+            chart[faces[q]] = len(parent)
+            parent.append(int(c))
+    return chart, np.asarray(parent, np.int64), nsplit
+
+
 @dataclass(frozen=True)
 class Charts:
     """Faces grouped into charts at their full density, before packing.
@@ -287,7 +363,8 @@ class Charts:
     tri, side: (F,) source triangle and side of each face; chart: (F,) int64;
     local: (F, 3, 2) float64 texel coordinates of each face inside its chart's
     box (origin at the box corner, full density); ext: (C, 2) float64 box size;
-    density: (C,) texels per metre (already capped so a chart fits a page);
+    density: (C,) texels per metre (charts larger than a page are split into pieces,
+    only a single face larger than a page is capped);
     textured: (C,) bool; constant: (C,) bool, charts known to be constant (the
     black negative side of a surface lit on one side only); share: (C,) int, the
     chart whose texels this one shows (a negative side equal to its positive
@@ -361,6 +438,12 @@ def make_charts(scene: Scene, opts: LayoutOptions) -> Charts:
     chart_density = np.concatenate(dens_l)
     side = np.zeros(tri.shape[0], np.int8)
 
+    # charts larger than a page: split into pieces at the same density
+    nfront = nchart
+    chart, parent, nsplit = split_charts(uv, chart, nchart, limit)
+    nchart = parent.size
+    chart_density = chart_density[parent]
+
     # negative sides of two-sided surfaces: a reversed copy of each face, its own chart
     # of texels where the two sides differ, the front's texels where they are equal
     mats = scene.materials
@@ -397,15 +480,20 @@ def make_charts(scene: Scene, opts: LayoutOptions) -> Charts:
         side = np.concatenate([side, np.ones(int(back.sum()), np.int8)])
         forced_constant = np.concatenate([forced_constant, zero_c & ~same_c])
         share = np.concatenate([share, np.where(same_c, bc, -1)])
+        parent = np.concatenate([parent, nfront + parent[bc]])
         nchart += bc.size
 
-    # chart boxes; clamp charts that would exceed a page
-    cmin = np.full((nchart, 2), np.inf)
-    cmax = np.full((nchart, 2), -np.inf)
-    flat_c = np.repeat(chart, 3)
-    np.minimum.at(cmin, flat_c, uv.reshape(-1, 2))
-    np.maximum.at(cmax, flat_c, uv.reshape(-1, 2))
-    ext = cmax - cmin
+    # chart boxes, the pieces of a split chart on whole texels of its grid (an unsplit
+    # chart's box starts at its own corner); cap single faces that exceed a page
+    if nsplit:  # both sides: a negative side is split with its positive side
+        pieces = np.bincount(parent, minlength=2 * nfront)
+        warnings.append(f"{int((pieces > 1).sum())} chart(s) larger than a page split into "
+                        f"{int(pieces[pieces > 1].sum())} pieces at full density")
+    cmin, cmax = _boxes(uv, chart, nchart)
+    gmin = np.full((2 * nfront, 2), np.inf)
+    np.minimum.at(gmin, parent, cmin)
+    org = gmin[parent] + np.floor(cmin - gmin[parent])
+    ext = cmax - org
     big = ext.max(axis=1)
     over = big > limit - 1
     scale = np.ones(nchart)
@@ -421,7 +509,7 @@ def make_charts(scene: Scene, opts: LayoutOptions) -> Charts:
         if over.sum() > 20:
             warnings.append(f"... and {int(over.sum()) - 20} more charts capped")
         chart_density = chart_density * scale
-    local = (uv - cmin[chart][:, None, :]) * scale[chart][:, None, None]
+    local = (uv - org[chart][:, None, :]) * scale[chart][:, None, None]
     tex_mat = np.array([m.textured for m in scene.materials], bool)
     textured = np.zeros(nchart, bool)
     textured[chart] = tex_mat[scene.material[tri]]

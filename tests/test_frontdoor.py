@@ -712,26 +712,23 @@ def demo_default(tmp_path_factory):
 
 
 @pytest.mark.gl
-def test_demo_density_capped_warning_matches_report(demo_default):
+def test_demo_split_charts_reported_and_none_capped(demo_default):
+    """Charts larger than a page are split at full density (issue 13): the demo room at
+    the default 2048 page has no capped chart, and the split is counted once, in
+    report.json's layout warnings and on stderr."""
     r, out = demo_default
     assert r.returncode == 0, r.stderr
     clean(r.stderr)
     report = json.loads((out / "report.json").read_text())
-    n = 0
-    for w in report["layout"]["warnings"]:
-        m = re.match(r"\.\.\. and (\d+) more charts capped", w)
-        if m:
-            n += int(m.group(1))
-        elif "density capped" in w:
-            n += 1
-    assert n > 0
+    warnings = report["layout"]["warnings"]
+    assert not any("capped" in w for w in warnings), warnings
+    split = [w for w in warnings if "split into" in w]
+    assert len(split) == 1, warnings
+    m = re.match(r"(\d+) chart\(s\) larger than a page split into (\d+) pieces", split[0])
+    assert m and 0 < int(m.group(1)) < int(m.group(2)), split[0]
     lines = [ln for ln in r.stderr.splitlines() if ln.startswith("gpubake: warning:")]
-    capped = [ln for ln in lines if "density capped" in ln]
-    assert len(capped) == 1, r.stderr
-    m = re.match(r"gpubake: warning: (\d+) chart\(s\) larger than a page: density capped",
-                 capped[0])
-    assert m, capped[0]
-    assert int(m.group(1)) == n, (capped[0], n)
+    assert not any("density capped" in ln for ln in lines), r.stderr
+    assert [ln for ln in lines if split[0] in ln], r.stderr
 
 
 @pytest.mark.gl

@@ -6,7 +6,9 @@ The record was made by commit 37142b9 and re-recorded when the output legitimate
 changed: the exact ownership rule (66349d4: 60 texels of the formats_1024 pages moved
 one 8-bit step), the legend naming its quantity (9160323), and the +Y-up demo room with a
 new viewpoint and its viewer page (issue 17: every page differs, as the box-projected
-charts follow the axes)."""
+charts follow the axes), and charts larger than a page split instead of capped (issue
+13: the floor and the table legs, both sides, are baked at their texture's density in
+two pieces each, so the pages are packed anew and there are more of them)."""
 
 from __future__ import annotations
 
