@@ -44,6 +44,9 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 
+#: report.json timing stages, in pipeline order (the benchmarks' columns)
+STAGES = ("load", "layout", "bake", "color", "minimise", "pack", "export")
+
 def set_lp_threads() -> str:
     """LP_NUM_THREADS for llvmpipe: explicit, before any GL context exists; and, as the
     command line does, freed memory kept in the process (gpubake.memory)."""

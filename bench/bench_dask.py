@@ -31,6 +31,7 @@ for p in (ROOT, HERE):
         sys.path.insert(0, str(p))
 
 from bench_bake import (  # noqa: E402
+    STAGES,
     add_json_args,
     emit,
     fmt_table,
@@ -39,8 +40,6 @@ from bench_bake import (  # noqa: E402
     renderer,
     set_lp_threads,
 )
-
-STAGES = ("load", "layout", "bake", "color", "minimise", "pack", "export")
 
 
 def digests(folder: Path) -> dict[str, str]:

@@ -46,6 +46,7 @@ if str(HERE) not in sys.path:
     sys.path.insert(0, str(HERE))
 
 from bench_bake import (  # noqa: E402
+    STAGES,
     Ceiling,
     add_json_args,
     emit,
@@ -56,8 +57,6 @@ from bench_bake import (  # noqa: E402
     renderer,
     set_lp_threads,
 )
-
-STAGES = ("load", "layout", "bake", "color", "minimise", "pack", "export")
 
 
 def hall_scene(halls: int, subdiv: int, cache: Path) -> tuple[Path, dict]:

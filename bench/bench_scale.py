@@ -43,6 +43,7 @@ if str(HERE) not in sys.path:
     sys.path.insert(0, str(HERE))
 
 from bench_bake import (  # noqa: E402
+    STAGES,
     add_json_args,
     emit,
     fmt_table,
@@ -52,8 +53,6 @@ from bench_bake import (  # noqa: E402
     renderer,
     set_lp_threads,
 )
-
-STAGES = ("load", "layout", "bake", "color", "minimise", "pack", "export")
 
 _CHILD = r"""
 import json, resource, sys, time
