@@ -41,19 +41,13 @@ from . import __version__
 from .errors import GpubakeError, OptionError
 from .exchange.preflight import preflight
 from .options import OUTPUT_OPTIONS, BakeOptions, build_options
-from .outdir import check_target, read_complete_report, sweep, write_json_atomic
+from .outdir import check_target, read_complete_report, sha256_file, sweep, write_json_atomic
 from .stages import ProgressFn
 
 SCENE_SUFFIXES = (".glb", ".gltf")
 
 
 # ---------------------------------------------------------------- options and hashes
-def _sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def input_hash(scene: str | os.PathLike, opts: BakeOptions) -> tuple[str, list[dict]]:
@@ -63,11 +57,11 @@ def input_hash(scene: str | os.PathLike, opts: BakeOptions) -> tuple[str, list[d
     items = []
     for f in pf.files:
         items.append({"file": os.path.relpath(f, base).replace(os.sep, "/"),
-                      "sha256": _sha256_file(f), "bytes": f.stat().st_size})
+                      "sha256": sha256_file(f), "bytes": f.stat().st_size})
     table = opts.false_color
     if table and table != "generated" and Path(table).is_file():  # the table's content counts
         items.append({"file": f"false_color:{Path(table).name}",
-                      "sha256": _sha256_file(Path(table)), "bytes": Path(table).stat().st_size})
+                      "sha256": sha256_file(Path(table)), "bytes": Path(table).stat().st_size})
     h = hashlib.sha256()
     h.update(json.dumps({"gpubake": __version__, "options": opts.output_dict(),
                          "inputs": [[i["file"], i["sha256"]] for i in items],

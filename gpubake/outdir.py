@@ -27,6 +27,7 @@ import contextlib
 import ctypes
 import errno
 import gzip as _gzip
+import hashlib
 import json
 import os
 import shutil
@@ -138,6 +139,16 @@ def atomic_file(path: str | os.PathLike, *, gzip: bool = False, mode: int | None
 def write_bytes_atomic(path: str | os.PathLike, data: bytes, mode: int | None = None) -> None:
     with atomic_file(path, mode=mode) as f:
         f.write(data)
+
+
+def sha256_file(path: str | os.PathLike) -> str:
+    """Hex SHA-256 of a file's bytes, read in 1 MiB chunks (the digests batch skips and
+    ``illuminate``'s rewrite check compare)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
 
 
 def json_bytes(doc: Any) -> bytes:

@@ -31,7 +31,7 @@ import numpy as np
 
 from ..colour import Y_WEIGHTS
 from ..errors import OptionError, SceneDataError
-from ..outdir import write_bytes_atomic, write_json_atomic
+from ..outdir import sha256_file, write_bytes_atomic, write_json_atomic
 from . import rad as R
 from .output import PrimResult, lit_glb
 from .scene import LightScene, read_scene, split_vertices
@@ -134,12 +134,6 @@ def _cpus() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def check_output(output: Path, report: Path, inputs: list[str], overwrite: bool) -> None:
@@ -176,7 +170,7 @@ def check_output(output: Path, report: Path, inputs: list[str], overwrite: bool)
                                   "--overwrite")
     if output.exists() and not overwrite:
         ours = (old is not None and Path(str(old.get("output", ""))).name == output.name
-                and old.get("output_sha256") == _sha256(output))
+                and old.get("output_sha256") == sha256_file(output))
         if not ours:
             raise OptionError(f"-o {output}: the file exists and is not the output of a "
                               "previous gpubake illuminate (its report beside it does not "
