@@ -581,8 +581,9 @@ def create_app(cfg: ServiceConfig, start_workers: bool = True) -> FastAPI:
         timeout = cfg.job_timeout_s if timeout_s is None else timeout_s
         if not 0 < timeout <= cfg.job_timeout_s:
             raise ApiError(422, f"timeout_s must be in (0, {cfg.job_timeout_s:g}]")
-        request_id = _fingerprint(file, scene, overrides, timeout)
+        request_id = None  # what a retry must match: only keyed submissions hash theirs
         if idempotency_key is not None:
+            request_id = _fingerprint(file, scene, overrides, timeout)
             earlier = store.by_key(idempotency_key)
             if earlier is not None:
                 return _replay(response, earlier, request_id)

@@ -76,7 +76,7 @@ def trim(cfg: ServiceConfig, store: JobStore) -> list[str]:
     gone: list[str] = []
     used = store.storage_bytes()
     while used > cfg.max_storage_bytes:
-        batch = store.oldest_finished(101)[:-1] or []
+        batch = store.oldest_finished(101)[:-1]
         if not batch:
             break  # only active jobs and the newest finished one left: nothing may go
         for job_id, nbytes in batch:
