@@ -375,16 +375,17 @@ def three_bake(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def xite_url(xite_bake):
-    server = html.make_server(xite_bake[0])
-    threading.Thread(target=server.serve_forever, daemon=True).start()
-    yield f"http://127.0.0.1:{server.server_address[1]}/"
-    server.shutdown()
-    server.server_close()
+    yield from _served(xite_bake[0])
 
 
 @pytest.fixture(scope="module")
 def three_url(three_bake):
-    server = html.make_server(three_bake[0])
+    yield from _served(three_bake[0])
+
+
+def _served(folder: Path):
+    """The URL of ``folder`` served by ``gpubake view``'s server while the fixture lives."""
+    server = html.make_server(folder)
     threading.Thread(target=server.serve_forever, daemon=True).start()
     yield f"http://127.0.0.1:{server.server_address[1]}/"
     server.shutdown()
