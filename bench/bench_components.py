@@ -1,5 +1,5 @@
 """Connected components of triangles (charts of TEXCOORD_1 islands, box-projection
-groups): ``gpubake.layout._components`` (a NumPy union-find, no scipy) vs what it
+groups): ``gpubake.graph.components`` (a NumPy union-find, no scipy) vs what it
 replaced, ``scipy.sparse.csgraph.connected_components`` on the triangle-vertex graph
 plus ``np.unique`` to number the labels (scipy: ``pip install -e '.[test]'``).
 
@@ -23,7 +23,7 @@ import numpy as np
 
 
 def scipy_components(tri_vid: np.ndarray, nverts: int) -> np.ndarray:
-    """The code gpubake.layout._components had before it dropped scipy."""
+    """The code gpubake.graph.components had before it dropped scipy."""
     import scipy.sparse as sp
     from scipy.sparse.csgraph import connected_components
 
@@ -62,7 +62,7 @@ def meshes(n: int) -> dict[str, tuple[np.ndarray, int]]:
 
 
 def main() -> None:
-    from gpubake.layout import _components
+    from gpubake.graph import components as _components
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=5)

@@ -38,7 +38,7 @@ Rows (one ``pipeline.bake`` each, ``--repeat`` runs, median wall time):
 
 The sample points are drawn on the faces of the layout the output actually uses (the
 final one, after minimisation re-packed the charts), captured from
-``pipeline._export``. The Pareto front over (wall time, 8-bit RMSE) is marked ``*``.
+``pipeline.export_mesh``. The Pareto front over (wall time, 8-bit RMSE) is marked ``*``.
 """
 
 from __future__ import annotations
@@ -187,10 +187,28 @@ def evaluate(scene, layout, outdir: Path, rep: dict, face, bary, Lx) -> dict:
     rel = rel_error(Ls, Lx)
     out = {"rel_mean": float(rel.mean()), "rel_p99": float(np.percentile(rel, 99)),
            "rel_max": float(rel.max()), "nonfinite": int((~np.isfinite(Ls)).sum())}
+    out.update(by_surface(scene, layout, face, rel))
     out.update(err8(shown8, truth))
     tmf = err8(255.0 * tonemap_points(np.nan_to_num(Ls, posinf=3e38), rep), truth)
     out["rmse8_float"] = tmf["rmse8"]
     out["p99_8_float"] = tmf["p99_8"]
+    return out
+
+
+def by_surface(scene, layout, face, rel) -> dict:
+    """Relative error p99 and point counts by kind of surface, front sides (the positive
+    side of every face): untextured; textured on texture-aligned charts; textured on
+    resampled charts."""
+    tex = np.array([m.textured for m in scene.materials], bool)[scene.material[
+        layout.face_tri[face]]]
+    front = layout.face_side[face] == 0
+    al = (layout.chart_aligned if layout.chart_aligned is not None
+          else np.zeros(layout.chart_rect.shape[0], bool))[layout.face_chart[face]]
+    out = {}
+    for key, sel in (("untextured", front & ~tex), ("aligned", front & tex & al),
+                     ("resampled", front & tex & ~al)):
+        out[f"n_{key}"] = int(sel.sum())
+        out[f"p99_{key}"] = float(np.percentile(rel[sel], 99)) if sel.any() else None
     return out
 
 
@@ -303,6 +321,7 @@ def configs() -> list[tuple[str, dict, dict, str | None]]:
     return [
         ("default (0.02 m, density on, pad 4, max-error 0.5, RGBA32F, conservative)", {}, {},
          None),
+        ("no texture align (textures resampled)", {"texture_align": False}, {}, None),
         ("texel-size 0.01", {"texel_size": 0.01}, {}, None),
         ("texel-size 0.04", {"texel_size": 0.04}, {}, None),
         ("texel-size 0.08", {"texel_size": 0.08}, {}, None),
@@ -325,18 +344,18 @@ class capture_layout:
         from gpubake import pipeline
 
         self.pipeline = pipeline
-        self.orig = pipeline._export
+        self.orig = pipeline.export_mesh
         self.got: dict = {}
 
         def spy(scene, layout, *a, **k):
             self.got["scene"], self.got["layout"] = scene, layout
             return self.orig(scene, layout, *a, **k)
 
-        pipeline._export = spy
+        pipeline.export_mesh = spy
         return self
 
     def __exit__(self, *exc):
-        self.pipeline._export = self.orig
+        self.pipeline.export_mesh = self.orig
         return False
 
 
@@ -439,7 +458,22 @@ def tables(res: dict) -> str:
          "texels saved by minimisation", "rel. err mean", "rel. err p99", "8-bit RMSE",
          "8-bit p99", "8-bit RMSE (tm float)"], rows,
         "**Run time vs error (`*` = Pareto front over wall time, or covered texels, and "
-        "8-bit RMSE)**")
+        "8-bit RMSE)**") + "\n\n" + surface_table(res)
+
+
+def surface_table(res: dict) -> str:
+    """Relative error p99 by kind of surface (front sides): untextured, textured on
+    texture-aligned charts, textured on resampled charts (points in brackets)."""
+    def cell(r, k):
+        v = r.get(f"p99_{k}")
+        return "-" if v is None else f"{100 * v:.3g} % ({r.get(f'n_{k}', 0):,})"
+
+    rows = [[r["name"], r["wall"], r["pages"], cell(r, "untextured"), cell(r, "aligned"),
+             cell(r, "resampled")] for r in res["rows"] if "n_aligned" in r]
+    return fmt_table(["configuration", "wall s", "pages", "untextured p99",
+                      "textured, aligned charts p99", "textured, resampled charts p99"],
+                     rows, "**Relative error p99 at random points by surface, front sides "
+                     "(points)**")
 
 
 def main(argv=None) -> int:

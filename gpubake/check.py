@@ -65,7 +65,8 @@ class CheckAccumulator:
         self.n = {"covered_gpu": [0, 0], "covered_ref": [0, 0], "mismatch": 0,
                   "mismatch_area_max": 0.0, "owner_differs": 0, "tie_texels": 0,
                   "tie_rel_max": 0.0, "below_floor": 0, "below_floor_over": 0,
-                  "below_floor_abs_max": 0.0}
+                  "below_floor_abs_max": 0.0, "aligned": 0, "aligned_rel_max": 0.0}
+        self.aligned = layout.chart_aligned
         self.worst = (-1.0, None)
         self.worst_floor = (-1.0, None)  # (error / bound, texel) below the relative floor
         self.tex_max: dict = {}
@@ -98,6 +99,12 @@ class CheckAccumulator:
             self.n["tie_texels"] += int(ties.sum())
             self.n["tie_rel_max"] = max(self.n["tie_rel_max"], float(err[ties].max()))
         bb = both & ~ties
+        if bb.any() and self.aligned is not None:
+            # texture-aligned charts (texel centres on source texel centres) apart
+            al = bb & self.aligned[self.layout.face_chart[np.maximum(page.owner, 0)]]
+            self.n["aligned"] += int(al.sum())
+            self.n["aligned_rel_max"] = max(self.n["aligned_rel_max"],
+                                            float(err[al].max(initial=0.0)))
         if bb.any():
             self.rel.append(err[bb])
             j = np.unravel_index(np.argmax(np.where(bb, err, -1)), err.shape)
@@ -147,6 +154,9 @@ class CheckAccumulator:
             "rel_error_max": float(rel.max()),
             "rel_error_p999": float(np.percentile(rel, 99.9)),
             "worst_texel": self.worst[1],
+            # texels of texture-aligned charts (gpubake.align), compared like the others
+            "aligned_texels": self.n["aligned"],
+            "aligned_rel_error_max": self.n["aligned_rel_max"],
             # texels below the relative floor (rel_floor x the page's largest value),
             # bounded absolutely: |gpu - ref| <= below_floor_abs x (their face's largest
             # value) + 2^-126; ratio <= 1 and no texel over the bound when they hold

@@ -7,9 +7,12 @@
   positive side's texels where both sides are equal. One-sided materials show
   nothing from behind (the exports are ``solid TRUE``). Triangles with zero
   3-D area are invisible and dropped.
-* Charts: connected islands of TEXCOORD_1 per object when the primitive has
-  it, otherwise xatlas charts computed per object in a worker process with a
-  timeout, falling back to a box projection per face group when xatlas fails.
+* Texture-aligned charts first: planar patches of a textured object whose
+  TEXCOORD_0 is one affine map are laid out on the texture's own texel grid
+  (:mod:`gpubake.align`), so the bake copies the texture instead of resampling it.
+* Charts of the other faces: connected islands of TEXCOORD_1 per object when the
+  primitive has it, otherwise xatlas charts computed per object in a worker process
+  with a timeout, falling back to a box projection per face group when xatlas fails.
 * Density (texels per metre) per chart: ``1 / texel_size`` for untextured
   charts; for textured ones at least the source texture's own density
   (``sqrt(texture pixels covered / 3-D area)``, max over the chart's
@@ -31,7 +34,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .align import aligned_groups
 from .errors import LayoutError
+from .graph import components as _components
+from .graph import weld as _weld
 from .procs import die_with_parent
 from .stages import FaceData, Layout, Scene, draw_groups
 
@@ -47,6 +53,11 @@ class LayoutOptions:
     padding: int = 4
     align: int = 8
     texture_density: bool = True  # textured charts get >= the texture's density
+    # planar patches with an affine TEXCOORD_0 are laid out on the texture's own texel
+    # grid (gpubake.align); patches smaller than align_min_texels texture pixels (the
+    # faces of curved surfaces) keep the resampling layout: their gutter would cost more
+    texture_align: bool = True
+    align_min_texels: float = 1024.0
     xatlas_timeout_s: float = 60.0
     workers: int = 0  # 0 = os.cpu_count()
 
@@ -76,74 +87,6 @@ def triangle_density(scene: Scene, opts: LayoutOptions) -> np.ndarray:
         apx = _tri_area2(scene.uv0[sel]) * (w * h)
         dens[sel] = np.maximum(base, np.sqrt(apx / a3[sel]))
     return dens
-
-
-def _weld(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Weld (N, k) points by exact equality: (unique points in lexicographic order,
-    inverse indices). A lexsort of the columns: several times faster than
-    ``np.unique(axis=0)``, which sorts rows as opaque records."""
-    points = np.asarray(points)
-    if points.shape[0] == 0:
-        return points.copy(), np.zeros(0, np.int64)
-    order = np.lexsort(points.T[::-1])
-    srt = points[order]
-    new = np.concatenate([[True], np.any(srt[1:] != srt[:-1], axis=1)])
-    inv = np.empty(points.shape[0], np.int64)
-    inv[order] = np.cumsum(new) - 1
-    return srt[new], inv
-
-
-def _roots(parent: np.ndarray) -> np.ndarray:
-    """Pointer jumping: ``parent`` (a forest, ``parent[i] <= i``) until every entry names
-    its tree's root (the smallest index of the tree). ~log2(depth) gathers."""
-    while True:
-        grand = parent[parent]
-        if np.array_equal(grand, parent):
-            return parent
-        parent = grand
-
-
-def _components(tri_vid: np.ndarray, nverts: int) -> np.ndarray:
-    """Connected components of triangles sharing a vertex id: (t,) int64 labels,
-    numbered by each component's first triangle (0 for triangle 0's component).
-
-    A vectorised union-find in NumPy: triangle i first joins the first triangle of
-    each of its vertices (a forest, every parent <= its child), then the roots of
-    the edges that still join two trees are hooked to the smaller one (a scatter-min)
-    and the trees flattened by pointer jumping, until no edge joins two trees.
-    scipy.sparse.csgraph.connected_components, which it replaces (scipy is not a
-    runtime dependency), gives the same labels; on 1M triangles this takes 0.2-1.1x
-    its time (BENCHMARKS.md, section 8).
-    """
-    tri_vid = np.asarray(tri_vid)
-    t, k = tri_vid.shape
-    if t == 0:
-        return np.zeros(0, np.int64)
-    nverts = int(nverts)
-    idt = np.int32 if max(t, nverts) < 2**31 - 1 else np.int64
-    vid = tri_vid.astype(idt, copy=False)
-    tri = np.arange(t, dtype=idt)
-    first = np.full(nverts, t, idt)  # first triangle of each vertex (t: unused)
-    np.minimum.at(first, vid.reshape(-1), np.repeat(tri, k))
-    corner_first = first[vid]  # (t, k), each <= its row's triangle
-    parent = corner_first[:, 0].copy()
-    for j in range(1, k):
-        np.minimum(parent, corner_first[:, j], out=parent)
-    parent = _roots(parent)
-    a = np.repeat(parent, k)  # every (triangle, first triangle of its vertex) edge
-    b = parent[corner_first.reshape(-1)]
-    while True:
-        joins = a != b
-        a, b = a[joins], b[joins]
-        if not a.size:
-            break
-        lo = np.minimum(a, b)
-        hi = np.maximum(a, b)
-        np.minimum.at(parent, hi, lo)  # hook each root to the smallest root it meets
-        parent = _roots(parent)
-        a, b = parent[lo], parent[hi]
-    rank = np.cumsum(parent == tri, dtype=np.int64) - 1  # roots numbered in order
-    return rank[parent]
 
 
 def _xatlas_job(args: tuple[np.ndarray, float]) -> tuple[np.ndarray, np.ndarray]:
@@ -365,7 +308,9 @@ class Charts:
     box (origin at the box corner, full density); ext: (C, 2) float64 box size;
     density: (C,) texels per metre (charts larger than a page are split into pieces,
     only a single face larger than a page is capped);
-    textured: (C,) bool; constant: (C,) bool, charts known to be constant (the
+    textured: (C,) bool; aligned: (C,) bool, laid out on the texture's texel grid
+    (:mod:`gpubake.align`; chart texel centres are source texel centres);
+    constant: (C,) bool, charts known to be constant (the
     black negative side of a surface lit on one side only); share: (C,) int, the
     chart whose texels this one shows (a negative side equal to its positive
     side), -1 for none.
@@ -381,6 +326,9 @@ class Charts:
     warnings: tuple[str, ...] = ()
     constant: np.ndarray | None = None
     share: np.ndarray | None = None
+    aligned: np.ndarray | None = None  # (C,) bool: on the texture's texel grid (align)
+    capped: int = 0  # charts whose density was capped (a single face larger than a page)
+    split: int = 0  # charts larger than a page split into pieces
 
     @property
     def count(self) -> int:
@@ -399,14 +347,34 @@ def make_charts(scene: Scene, opts: LayoutOptions) -> Charts:
         raise LayoutError(f"--atlas-size {opts.atlas_size} leaves no room for --padding "
                           f"{opts.padding}")
 
-    tri_l, uv_l, chart_l, dens_l = [], [], [], []
+    tri_l, uv_l, chart_l, dens_l, al_l = [], [], [], [], []
     nchart = 0
     jobs, job_obj = [], []
+    align = opts.texture_align and opts.texture_density
     for oi, info in enumerate(scene.meshes):
         sl = slice(info.first_triangle, info.first_triangle + info.triangle_count)
         keep = np.nonzero(a3[sl] > 0)[0] + info.first_triangle
         if keep.size == 0:
             continue
+        mat = scene.materials[info.material]
+        if align and mat.texture is not None and info.has_uv0:
+            # planar patches with an affine TEXCOORD_0: the texture's own texel grid
+            tex = scene.textures[mat.texture]
+            _, vinv = _weld(scene.positions[keep].reshape(-1, 3))
+            lab, px, dens = aligned_groups(
+                scene.positions[keep], scene.uv0[keep], vinv.reshape(-1, 3), tex.size,
+                (tex.wrap_s, tex.wrap_t), 1.0 / opts.texel_size, opts.align_min_texels)
+            got = lab >= 0
+            if got.any():
+                tri_l.append(keep[got])
+                uv_l.append(px[got])
+                chart_l.append(lab[got] + nchart)
+                dens_l.append(dens)
+                al_l.append(np.ones(dens.size, bool))
+                nchart += dens.size
+                keep = keep[~got]
+                if keep.size == 0:
+                    continue
         density = float(dens_t[keep].max())
         if not info.has_uv1:
             # centre the object: float32 in xatlas must not lose world offsets of 1e6 m
@@ -419,6 +387,7 @@ def make_charts(scene: Scene, opts: LayoutOptions) -> Charts:
             uv_l.append(uv)
             chart_l.append(lab + nchart)
             dens_l.append(np.full(lab.max() + 1, density))
+            al_l.append(np.zeros(lab.max() + 1, bool))
             nchart += lab.max() + 1
     if jobs:
         res = _run_xatlas(jobs, opts, warnings, [scene.meshes[o].name for o, _, _ in job_obj])
@@ -429,6 +398,7 @@ def make_charts(scene: Scene, opts: LayoutOptions) -> Charts:
             uv_l.append(uv)
             chart_l.append(lab + nchart)
             dens_l.append(np.full(lab.max() + 1, density))
+            al_l.append(np.zeros(lab.max() + 1, bool))
             nchart += lab.max() + 1
     if not tri_l:
         raise LayoutError(f"{scene.path}: no triangle has a non-zero area")
@@ -436,6 +406,7 @@ def make_charts(scene: Scene, opts: LayoutOptions) -> Charts:
     uv = np.concatenate(uv_l)
     chart = np.concatenate(chart_l)
     chart_density = np.concatenate(dens_l)
+    aligned = np.concatenate(al_l)
     side = np.zeros(tri.shape[0], np.int8)
 
     # charts larger than a page: split into pieces at the same density
@@ -443,6 +414,7 @@ def make_charts(scene: Scene, opts: LayoutOptions) -> Charts:
     chart, parent, nsplit = split_charts(uv, chart, nchart, limit)
     nchart = parent.size
     chart_density = chart_density[parent]
+    aligned = aligned[parent]
 
     # negative sides of two-sided surfaces: a reversed copy of each face, its own chart
     # of texels where the two sides differ, the front's texels where they are equal
@@ -477,6 +449,7 @@ def make_charts(scene: Scene, opts: LayoutOptions) -> Charts:
         uv = np.concatenate([uv, buv])
         chart = np.concatenate([chart, nchart + binv])
         chart_density = np.concatenate([chart_density, chart_density[bc]])
+        aligned = np.concatenate([aligned, aligned[bc]])
         side = np.concatenate([side, np.ones(int(back.sum()), np.int8)])
         forced_constant = np.concatenate([forced_constant, zero_c & ~same_c])
         share = np.concatenate([share, np.where(same_c, bc, -1)])
@@ -493,10 +466,14 @@ def make_charts(scene: Scene, opts: LayoutOptions) -> Charts:
     gmin = np.full((2 * nfront, 2), np.inf)
     np.minimum.at(gmin, parent, cmin)
     org = gmin[parent] + np.floor(cmin - gmin[parent])
+    # texture-aligned charts: origins on whole texture pixels (texel centres on the
+    # source's; a mirrored negative side's too)
+    org[aligned] = np.floor(cmin[aligned])
     ext = cmax - org
     big = ext.max(axis=1)
     over = big > limit - 1
     scale = np.ones(nchart)
+    aligned &= ~over & ~forced_constant
     if over.any():
         scale[over] = (limit - 1) / big[over]
         first_face = np.full(nchart, -1)
@@ -515,7 +492,8 @@ def make_charts(scene: Scene, opts: LayoutOptions) -> Charts:
     textured[chart] = tex_mat[scene.material[tri]]
     return Charts(tri=tri, side=side, chart=chart, local=local, ext=ext * scale[:, None],
                   density=chart_density, textured=textured, warnings=tuple(warnings),
-                  constant=forced_constant, share=share)
+                  constant=forced_constant, share=share, aligned=aligned,
+                  capped=int(over.sum()), split=nsplit)
 
 
 def _chart_keys(scene: Scene, charts: Charts, cw: np.ndarray, ch: np.ndarray,
@@ -590,6 +568,8 @@ def pack_charts(scene: Scene, charts: Charts, opts: LayoutOptions,
         local[fc] = 1.0 + charts.local[fc] * (2.0 / big[charts.chart[fc]])[:, None, None]
         cw[constant] = 4
         ch[constant] = 4
+    aligned = np.zeros(n, bool) if charts.aligned is None else charts.aligned.copy()
+    aligned &= ~constant & (scale == 1.0)
     rep = _chart_keys(scene, charts, cw, ch, local) if dedupe else np.arange(n)
     if charts.share is not None:
         shared = charts.share >= 0
@@ -624,7 +604,8 @@ def pack_charts(scene: Scene, charts: Charts, opts: LayoutOptions,
         chart_rect=np.stack([cx, cy, cw, ch], axis=1).astype(np.int32),
         chart_density=density, page_sizes=np.asarray(packing.page_sizes, np.int32),
         padding=opts.padding, warnings=charts.warnings, face_baked=baked[order],
-        chart_scale=scale, chart_constant=constant, chart_rep=rep.astype(np.int32))
+        chart_scale=scale, chart_constant=constant, chart_rep=rep.astype(np.int32),
+        chart_aligned=aligned)
 
 
 def make_layout(scene: Scene, opts: LayoutOptions) -> Layout:

@@ -92,6 +92,9 @@ SPECS: tuple[Spec, ...] = (
          hi=256, metavar="N"),
     Spec("texture_density", "bool", True, "do not raise textured charts to their "
          "texture's density", cli="--no-texture-density", negate=True),
+    Spec("texture_align", "bool", True, "do not lay textured planar surfaces out on their "
+         "texture's own texel grid (resample the texture instead)",
+         cli="--no-texture-align", negate=True),
     Spec("up", "str", "y", "the scene's up axis: y (glTF 2.0; default) or z (a +Z up scene "
          "is turned once when loaded, (x, y, z) -> (x, z, -y): every output, the viewpoint "
          "and the report's bounds are +Y up)", choices=UP_AXES),
@@ -165,7 +168,8 @@ SPECS: tuple[Spec, ...] = (
 )
 SPEC = {s.name: s for s in SPECS}
 ALIASES = {"formats": "format", "page_memory_mb": "page_memory", "gl_backend": "gl",
-           "no_texture_density": "texture_density", "no_collision": "collision"}
+           "no_texture_density": "texture_density", "no_texture_align": "texture_align",
+           "no_collision": "collision"}
 RUNTIME = tuple(s.name for s in SPECS if s.runtime)
 #: names a batch manifest row or a service job may set (the runtime options -- GL
 #: context, device, page memory, quiet -- belong to whoever runs the bake)
@@ -273,7 +277,8 @@ class BakeOptions:
 
 
 def _get(opts: BakeOptions, name: str) -> Any:
-    if name in ("atlas_size", "texel_size", "padding", "align", "texture_density"):
+    if name in ("atlas_size", "texel_size", "padding", "align", "texture_density",
+                "texture_align"):
         return getattr(opts.layout, name)
     if name == "max_error":
         return opts.minimise.max_error
@@ -537,7 +542,7 @@ def build_options(values: Mapping[str, Any] | None = None, *, base: BakeOptions 
             raise OptionError(f"unknown option {_plain(str(raw))}; known: {known}")
         label = _label(spec, style)
         v = convert(spec, value, label)
-        if key in ("no_collision", "no_texture_density"):
+        if key in ("no_collision", "no_texture_density", "no_texture_align"):
             if not isinstance(v, bool):
                 raise OptionError(f"{label}: expected true or false")
             v = not v
@@ -556,7 +561,8 @@ def build_options(values: Mapping[str, Any] | None = None, *, base: BakeOptions 
 def _assemble(base: BakeOptions, flat: dict[str, Any], style: str) -> BakeOptions:
     layout = replace(base.layout, atlas_size=flat["atlas_size"], texel_size=flat["texel_size"],
                      padding=flat["padding"], align=flat["align"],
-                     texture_density=flat["texture_density"])
+                     texture_density=flat["texture_density"],
+                     texture_align=flat["texture_align"])
     minimise = replace(base.minimise, max_error=flat["max_error"])
     params = {n: flat[n] for n in TONEMAP_PARAMS if flat[n] != SPEC[n].default}
     token = _STYLE.set(style)

@@ -250,8 +250,11 @@ def _bake_into(scene, charts, layout, stage, stem, opts, progress, timings, page
                       viewer_assets=opts.viewer_assets)
     timings["export"] = time.perf_counter() - t
     progress("export", 1, 1)
-    return _report(scene, final, renderer, opts, page_cover, files, hdr_files, spilled,
-                   colourer, mini, exported, timings, check)
+    report = _report(scene, final, renderer, opts, page_cover, files, hdr_files, spilled,
+                     colourer, mini, exported, timings, check)
+    report["layout"].update(capped_charts=charts.capped, split_charts=charts.split,
+                            texture_alignment=texture_alignment(scene, final))
+    return report
 
 
 # ---------------------------------------------------------------- the passes
@@ -467,6 +470,26 @@ def _minimise(scene, charts, full, full_store, full_cover, stage, colourer, bake
                 charts_over_bound=int(bad.sum()), pages_final=final.page_count)
     info["texels_saved"] = info["texels_full"] - info["texels_final"]
     return final, final_store, cover, info
+
+
+def texture_alignment(scene: Scene, layout: Layout) -> dict:
+    """Textured charts (baked ones, deduplicated copies not counted) on the texture's own
+    texel grid ("aligned": the texture is copied) and the others ("resampled"), with
+    their texels (chart boxes); constant blocks are neither."""
+    n = layout.chart_rect.shape[0]
+    tex = np.zeros(n, bool)
+    tex[layout.face_chart] = np.array([m.textured for m in scene.materials],
+                                      bool)[scene.material[layout.face_tri]]
+    reps = layout.chart_rep == np.arange(n) if layout.chart_rep is not None else True
+    al = layout.chart_aligned if layout.chart_aligned is not None else np.zeros(n, bool)
+    if layout.chart_constant is not None:
+        tex &= ~layout.chart_constant  # 4 x 4 constant blocks (black negative sides)
+    texels = layout.chart_rect[:, 2].astype(np.int64) * layout.chart_rect[:, 3]
+    out = {}
+    for key, sel in (("aligned", tex & al & reps), ("resampled", tex & ~al & reps)):
+        out[f"{key}_charts"] = int(sel.sum())
+        out[f"{key}_texels"] = int(texels[sel].sum())
+    return out
 
 
 def _density_per_material(scene: Scene, layout: Layout) -> dict:

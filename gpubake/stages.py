@@ -204,6 +204,8 @@ class Layout:
     chart_scale: np.ndarray | None = None  # (C,) density factor chosen by minimisation
     chart_constant: np.ndarray | None = None  # (C,) bool: baked as a 4x4 constant block
     chart_rep: np.ndarray | None = None  # (C,) int: chart whose texels this chart shares
+    # (C,) bool: texel centres are the source texture's texel centres (gpubake.align)
+    chart_aligned: np.ndarray | None = None
 
     @property
     def page_count(self) -> int:

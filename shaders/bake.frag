@@ -91,14 +91,16 @@ double owner_dist(dvec2 R[3]) {
     return sqrt(best);
 }
 
-// The barycentrics used for interpolation, in double precision from the float32
-// inputs (exact products; fp64 is core in GL 4.x): float32 ones err by ~1e-7 of
-// the face's extent, which the interpolation multiplies by the largest corner
-// value (illuminance 15 decades apart on one face) and texture coordinates by
-// the face's span in texture pixels times the texture's contrast. Inside: the
-// edge functions; on an edge (clamped points): the projection parameter again.
-dvec3 bary_dp(vec2 r0, vec2 r1, vec2 r2, vec3 w) {
-    dvec2 a = dvec2(r0), b = dvec2(r1), c = dvec2(r2);
+// The barycentrics used for interpolation, in double precision from the corners
+// relative to the texel centre computed in double (exact: float32 minus float32; the
+// float32 differences round by up to 2^-24 of the page coordinate, which a
+// texture-aligned chart turns into a bilinear weight: a texel next to one 1000x
+// brighter would be off by ~1e-3). float32 barycentrics err by ~1e-7 of the face's
+// extent, which the interpolation multiplies by the largest corner value
+// (illuminance 15 decades apart on one face) and texture coordinates by the face's
+// span in texture pixels times the texture's contrast. Inside: the edge functions;
+// on an edge (clamped points): the projection parameter again.
+dvec3 bary_dp(dvec2 a, dvec2 b, dvec2 c, vec3 w) {
     if (w.x > 0.0 && w.y > 0.0 && w.z > 0.0) {
         dvec3 e = dvec3(b.x * c.y - b.y * c.x, c.x * a.y - c.y * a.x, a.x * b.y - a.y * b.x);
         return e / (e.x + e.y + e.z);
@@ -162,7 +164,7 @@ void main() {
     gl_FragDepth = float(owner_dist(RD) / 0.75lf);
     vec3 w = nearest_bary(r0, r1, r2, s);
 
-    dvec3 wd = bary_dp(r0, r1, r2, w);
+    dvec3 wd = bary_dp(RD[0], RD[1], RD[2], w);
     vec3 wf = vec3(wd);
     vec4 m0 = texelFetch(u_mats, ivec2(0, g_mat), 0);
     vec3 e = m0.w * (wf.x * g_ep[0] + wf.y * g_ep[1] + wf.z * g_ep[2]);
