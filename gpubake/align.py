@@ -21,6 +21,8 @@ Rules (:func:`aligned_groups`):
   coarser than the untextured rule); and the group covers at least ``min_texels``
   texture pixels (smaller patches, such as the faces of a curved surface, would cost
   more gutter than they gain);
+* faces of different TEXCOORD_1 islands never join: where the scene gives its own
+  lightmap charts, a patch stays inside one of them;
 * everything else (curved parametrisations, UV islands that do not join, textures
   coarser than ``min_density``, single faces larger than a page) keeps the
   resampling layout.
@@ -106,13 +108,15 @@ def _pairs(vid: np.ndarray):
 
 def aligned_groups(pos: np.ndarray, uv0: np.ndarray, vid: np.ndarray,
                    size: tuple[int, int], wrap: tuple[int, int], min_density: float,
-                   min_texels: float = 1024.0, tol_px: float = 0.02):
+                   min_texels: float = 1024.0, tol_px: float = 0.02,
+                   part: np.ndarray | None = None):
     """Faces whose TEXCOORD_0 is one affine map of their common plane (module doc).
 
     pos: (t, 3, 3) float64 metres; uv0: (t, 3, 2) float64; vid: (t, 3) int, welded
     vertex ids of the corners; size: the texture's (width, height); wrap: its (s, t)
     GL wrap modes; min_density: texture pixels per metre required along every
-    direction.
+    direction; part: (t,) int or None, faces of different parts never join (the
+    islands of a given TEXCOORD_1: the scene's own lightmap charts).
 
     Returns (label (t,) int64, -1 for faces left to the resampling layout, groups
     numbered 0..G-1 in order of their first face; px (t, 3, 2) float64 texture pixel
@@ -140,6 +144,8 @@ def aligned_groups(pos: np.ndarray, uv0: np.ndarray, vid: np.ndarray,
     oa, ob, fa, ca0, ca1, fb, cb0, cb1 = _pairs(vid)
     tol = tol_px + 1e-6 * np.maximum(mag[fa], mag[fb])
     good = ok[fa] & ok[fb] & (np.einsum("ij,ij->i", nhat[fa], nhat[fb]) >= NORMAL_COS)
+    if part is not None:
+        good &= part[fa] == part[fb]
     s0 = px[fa, ca0] - px[fb, cb0]
     s1 = px[fa, ca1] - px[fb, cb1]
     pfin = np.where(np.isfinite(period), period, 0.0)  # 0 where no shift is allowed

@@ -242,9 +242,11 @@ def _split_pieces(uv: np.ndarray, limit: int) -> list[np.ndarray]:
     grid (so pieces keep the chart's texel centres, and the texels along a cut are
     evaluated at the same points in both pieces).
 
-    Faces go whole to the piece their centroid falls in: a box too large is cut into
-    equal slabs along its longer side, on whole texels, recursively; a box whose
-    centroids all fall in one slab is halved by centroid rank. A single face larger
+    Faces go whole to a piece: a box too large gives the faces that lie within a page's
+    width of its start along its longer side to a first piece (pieces that fill pages
+    pack well), recursively; where that leaves no face or every face, the box is cut
+    into equal slabs on whole texels by the faces' centroids, and a box whose centroids
+    all fall in one slab is halved by centroid rank. A single face larger
     than a page stays alone in its piece (the caller caps it)."""
     gmin = uv.reshape(-1, 2).min(axis=0)
     cent = uv.mean(axis=1)
@@ -260,6 +262,13 @@ def _split_pieces(uv: np.ndarray, limit: int) -> list[np.ndarray]:
             out.append(idx)
             continue
         ax = int(np.argmax(ext))
+        # a page-wide slab first: the faces that fit within ``fit`` texels of the box's
+        # start (pieces that fill pages leave the pages' rest to other charts)
+        start = gmin[ax] + np.floor(lo[ax] - gmin[ax])
+        first = uv[idx, :, ax].max(axis=1) <= start + fit
+        if first.any() and not first.all():
+            stack.extend([idx[~first], idx[first]])
+            continue
         k = max(2, int(np.ceil(ext[ax] / (fit - 1))))
         cuts = gmin[ax] + np.floor(lo[ax] - gmin[ax] + (hi[ax] - lo[ax]) * np.arange(1, k) / k)
         slab = np.searchsorted(cuts, cent[idx, ax], side="right")
@@ -361,9 +370,14 @@ def make_charts(scene: Scene, opts: LayoutOptions) -> Charts:
             # planar patches with an affine TEXCOORD_0: the texture's own texel grid
             tex = scene.textures[mat.texture]
             _, vinv = _weld(scene.positions[keep].reshape(-1, 3))
+            island = None
+            if info.has_uv1:  # the scene's own charts: a patch stays inside one
+                _, uinv = _weld(scene.uv1[keep].reshape(-1, 2))
+                island = _components(uinv.reshape(-1, 3), uinv.max() + 1)
             lab, px, dens = aligned_groups(
                 scene.positions[keep], scene.uv0[keep], vinv.reshape(-1, 3), tex.size,
-                (tex.wrap_s, tex.wrap_t), 1.0 / opts.texel_size, opts.align_min_texels)
+                (tex.wrap_s, tex.wrap_t), 1.0 / opts.texel_size, opts.align_min_texels,
+                part=island)
             got = lab >= 0
             if got.any():
                 tri_l.append(keep[got])

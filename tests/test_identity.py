@@ -8,7 +8,9 @@ one 8-bit step), the legend naming its quantity (9160323), and the +Y-up demo ro
 new viewpoint and its viewer page (issue 17: every page differs, as the box-projected
 charts follow the axes), and charts larger than a page split instead of capped (issue
 13: the floor and the table legs, both sides, are baked at their texture's density in
-two pieces each, so the pages are packed anew and there are more of them)."""
+two pieces each, so the pages are packed anew and there are more of them), and
+texture-aligned charts (issue 13: the floor, table, legs and painting are laid out on
+their textures' own pixel grids, every page packed anew: 2 pages instead of 8)."""
 
 from __future__ import annotations
 
