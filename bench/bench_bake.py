@@ -235,7 +235,7 @@ def throughput(scene, layout, pages=None, repeat: int = 1, progress: bool = True
 
     from gpubake.gl.bake import GLBaker
     from gpubake.gl.session import shared_session
-    from gpubake.layout import face_data, page_faces
+    from gpubake.layout import page_inputs
 
     session = shared_session()  # the one session of this process: Ceiling uses its ctx
     ctx = session.make_current()
@@ -260,8 +260,8 @@ def throughput(scene, layout, pages=None, repeat: int = 1, progress: bool = True
     rows = []
     first = True
     for p in pages:
-        sl = page_faces(layout, p)
-        faces = face_data(scene, layout, sl)
+        inp = page_inputs(scene, layout, p)
+        faces, sl = inp.faces, slice(inp.first, inp.first + inp.faces.xy.shape[0])
         size = tuple(int(v) for v in layout.page_sizes[p])
         if first:  # compile every variant of the page before timing
             baker.bake_page(p, size, faces, sl.start)
@@ -314,12 +314,11 @@ def throughput(scene, layout, pages=None, repeat: int = 1, progress: bool = True
 def reference_pages(scene, layout, pages) -> list[dict]:
     """Reference bake time of ``pages`` (float64 NumPy), with GLBaker's on the same pages."""
     from gpubake import reference
-    from gpubake.layout import face_data, page_faces
+    from gpubake.layout import page_inputs
 
     out = []
     for p in pages:
-        sl = page_faces(layout, p)
-        f = face_data(scene, layout, sl)
+        f = page_inputs(scene, layout, p).faces
         w, h = (int(v) for v in layout.page_sizes[p])
         t = time.perf_counter()
         _, cov, _, _ = reference.bake_page(f.xy, f.e_front, f.e_back, f.uv0, f.material,

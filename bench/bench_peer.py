@@ -303,7 +303,7 @@ def gpubake_pages(scene, layout, repeat: int) -> tuple[list, list, list[dict], s
     covered masks, per-run timings, renderer) of the last run."""
     from gpubake import post
     from gpubake.gl.session import shared_session
-    from gpubake.layout import face_data, page_faces
+    from gpubake.layout import page_inputs
     from gpubake.pipeline import BakeOptions, make_baker
 
     runs = []
@@ -316,8 +316,8 @@ def gpubake_pages(scene, layout, repeat: int) -> tuple[list, list, list[dict], s
         filled, covered = [], []
         for p in range(layout.page_count):
             t = time.perf_counter()
-            sl = page_faces(layout, p)
-            faces = face_data(scene, layout, sl)
+            inp = page_inputs(scene, layout, p)
+            faces, sl = inp.faces, slice(inp.first, None)
             size = tuple(int(v) for v in layout.page_sizes[p])
             page = bake_page(p, size, faces, sl.start)
             t_bake += time.perf_counter() - t

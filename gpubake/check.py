@@ -71,16 +71,23 @@ class CheckAccumulator:
         self.worst_floor = (-1.0, None)  # (error / bound, texel) below the relative floor
         self.tex_max: dict = {}
 
-    def add(self, p: int, size, faces, first_face: int, page: BakedPage) -> None:
+    def add(self, p: int, size, faces, first_face: int, page: BakedPage,
+            owners=None) -> None:
+        """page: the GPU's, its owner map global face indices; owners: maps the
+        reference's (first_face + drawn face index) the same way (ring faces to the
+        face they fill, gpubake.layout.PageInputs.owners), identity when None."""
         from . import reference
 
         L, covered, owner, area = reference.bake_page(
             faces.xy, faces.e_front, faces.e_back, faces.uv0, faces.material,
             self.scene.materials, self.scene.textures, size[0], size[1])
+        gown = np.where(owner >= 0, owner + first_face, -1)
+        if owners is not None:
+            gown = owners(gown)
         side = self.layout.face_side
         for s in (0, 1):
             g = page.covered & (side[np.maximum(page.owner, 0)] == s)
-            r = covered & (side[np.maximum(owner + first_face, 0)] == s)
+            r = covered & (side[np.maximum(gown, 0)] == s)
             self.n["covered_gpu"][s] += int(g.sum())
             self.n["covered_ref"][s] += int(r.sum())
         mism = page.covered != covered
@@ -89,7 +96,7 @@ class CheckAccumulator:
             self.n["mismatch_area_max"] = max(self.n["mismatch_area_max"],
                                               float(area[mism & covered].max(initial=0.0)))
         both = page.covered & covered
-        differs = both & (page.owner != owner + first_face)
+        differs = both & (page.owner != gown)
         self.n["owner_differs"] += int(differs.sum())
         err = relative_error(page.luminance, L)
         # ties of the rules (owner decided by a float32 near-tie in distance, or a texel the

@@ -244,16 +244,15 @@ class DaskPageBaker:
             key=f"gpubake-page-{uuid.uuid4().hex}", pure=False, priority=-p)
 
     def _fill(self) -> None:
-        from .layout import face_data, page_faces
+        from .layout import page_inputs
 
         layout = self._layout
         while self._next < layout.page_count and len(self._futures) < self.window:
             p = self._next
-            sl = page_faces(layout, p)
-            faces = face_data(self._scene, layout, sl)
+            inp = page_inputs(self._scene, layout, p)
             size = tuple(int(v) for v in layout.page_sizes[p])
-            sig = (size, sl.start, int(faces.xy.shape[0]))
-            self._futures[p] = (sig, self._submit(p, size, faces, sl.start))
+            sig = (size, inp.first, int(inp.faces.xy.shape[0]))
+            self._futures[p] = (sig, self._submit(p, size, inp.faces, inp.first))
             self._next += 1
 
     def __call__(self, index: int, size, faces, first_face: int):

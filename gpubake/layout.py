@@ -238,7 +238,7 @@ def _boxes(uv: np.ndarray, chart: np.ndarray, n: int) -> tuple[np.ndarray, np.nd
 
 def _split_pieces(uv: np.ndarray, limit: int) -> list[np.ndarray]:
     """Faces of one chart (uv (f, 3, 2) full-density texels) grouped into pieces whose
-    boxes fit ``limit - 2`` texels, each box starting on a whole texel of the chart's
+    boxes fit ``limit - 4`` texels, each box starting on a whole texel of the chart's
     grid (so pieces keep the chart's texel centres, and the texels along a cut are
     evaluated at the same points in both pieces).
 
@@ -250,7 +250,9 @@ def _split_pieces(uv: np.ndarray, limit: int) -> list[np.ndarray]:
     than a page stays alone in its piece (the caller caps it)."""
     gmin = uv.reshape(-1, 2).min(axis=0)
     cent = uv.mean(axis=1)
-    fit = limit - 2  # one texel of slack: a mirrored (negative side) piece floors the other way
+    # one texel of slack (a mirrored negative side floors the other way) and the texel a
+    # piece's box grows by on each side (make_charts)
+    fit = limit - 4
     out: list[np.ndarray] = []
     stack = [np.arange(uv.shape[0])]
     while stack:
@@ -308,6 +310,72 @@ def split_charts(uv: np.ndarray, chart: np.ndarray, n: int,
     return chart, np.asarray(parent, np.int64), nsplit
 
 
+def _clip_box(pts: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A triangle (3, 2) clipped to the box [lo, hi] (Sutherland-Hodgman): the polygon's
+    points (n, 2) and their barycentrics in the triangle (n, 3); n < 3 when nothing of
+    positive area is left."""
+    poly = [(pts[k], np.eye(3)[k]) for k in range(3)]
+    for ax, bound, keep_lo in ((0, lo[0], True), (0, hi[0], False), (1, lo[1], True),
+                               (1, hi[1], False)):
+        out = []
+        for k in range(len(poly)):
+            (p, b), (q, c) = poly[k], poly[(k + 1) % len(poly)]
+            pin = p[ax] >= bound if keep_lo else p[ax] <= bound
+            qin = q[ax] >= bound if keep_lo else q[ax] <= bound
+            if pin:
+                out.append((p, b))
+            if pin != qin:
+                t = (bound - p[ax]) / (q[ax] - p[ax])
+                x = p + t * (q - p)
+                x[ax] = bound
+                out.append((x, b + t * (c - b)))
+        poly = out
+        if len(poly) < 3:
+            return np.zeros((0, 2)), np.zeros((0, 3))
+    return np.array([p for p, _ in poly]), np.array([b for _, b in poly])
+
+
+def _ring_faces(uv: np.ndarray, chart: np.ndarray, parent: np.ndarray, org: np.ndarray,
+                ext: np.ndarray, want: np.ndarray):
+    """The ring of each split piece ``c`` with ``want[c]``: the faces of its sibling pieces
+    (same parent chart) that overlap its box, clipped to the box and fanned into
+    triangles. They are baked with the piece (after its own faces, so its faces win
+    ties) and not exported: the texels along a cut then hold the chart's values at
+    their centres, as if the chart had not been split. Every attribute is linear over
+    a face, so a clipped triangle with interpolated corners is exact.
+
+    Returns (face (R,) int64 index into the face arrays, chart (R,) int64, bary (R, 3, 3)
+    float64 barycentrics of each corner in its face, local (R, 3, 2) float64 texel
+    coordinates in the chart's box)."""
+    rf, rc, rb, rl = [], [], [], []
+    if want.any():
+        fmin, fmax = uv.min(axis=1), uv.max(axis=1)
+        owner = parent[chart]
+        order = np.argsort(owner, kind="stable")
+        key = owner[order]
+        for c in np.nonzero(want)[0]:
+            a, b = np.searchsorted(key, [parent[c], parent[c] + 1])
+            fc = order[a:b]
+            lo, hi = org[c], org[c] + ext[c]
+            near = fc[(chart[fc] != c) & (fmax[fc] > lo).all(axis=1) & (fmin[fc] < hi).all(
+                axis=1)]
+            for f in near:
+                pts, bary = _clip_box(uv[f], lo, hi)
+                for k in range(1, pts.shape[0] - 1):
+                    tri = pts[[0, k, k + 1]]
+                    d1, d2 = tri[1] - tri[0], tri[2] - tri[0]
+                    if d1[0] * d2[1] - d1[1] * d2[0] == 0:
+                        continue
+                    rf.append(f)
+                    rc.append(c)
+                    rb.append(bary[[0, k, k + 1]])
+                    rl.append(tri - lo)
+    if not rf:
+        return (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3, 3)),
+                np.zeros((0, 3, 2)))
+    return (np.array(rf, np.int64), np.array(rc, np.int64), np.array(rb), np.array(rl))
+
+
 @dataclass(frozen=True)
 class Charts:
     """Faces grouped into charts at their full density, before packing.
@@ -338,6 +406,12 @@ class Charts:
     aligned: np.ndarray | None = None  # (C,) bool: on the texture's texel grid (align)
     capped: int = 0  # charts whose density was capped (a single face larger than a page)
     split: int = 0  # charts larger than a page split into pieces
+    # the ring of each split piece (_ring_faces): (R,) face index (into tri/side) and
+    # chart; (R, 3, 3) barycentrics of each corner in its face; (R, 3, 2) chart-local
+    ring_face: np.ndarray | None = None
+    ring_chart: np.ndarray | None = None
+    ring_bary: np.ndarray | None = None
+    ring_local: np.ndarray | None = None
 
     @property
     def count(self) -> int:
@@ -483,7 +557,13 @@ def make_charts(scene: Scene, opts: LayoutOptions) -> Charts:
     # texture-aligned charts: origins on whole texture pixels (texel centres on the
     # source's; a mirrored negative side's too)
     org[aligned] = np.floor(cmin[aligned])
+    # a split chart's pieces: one texel more on every side, filled by the neighbouring
+    # pieces' faces (the ring, below), so that a viewer's bilinear lookups anywhere on
+    # a piece's faces read texels that hold the chart's own values
+    piece = np.bincount(parent)[parent] > 1
+    org[piece] -= 1
     ext = cmax - org
+    ext[piece] += 1
     big = ext.max(axis=1)
     over = big > limit - 1
     scale = np.ones(nchart)
@@ -501,13 +581,15 @@ def make_charts(scene: Scene, opts: LayoutOptions) -> Charts:
             warnings.append(f"... and {int(over.sum()) - 20} more charts capped")
         chart_density = chart_density * scale
     local = (uv - org[chart][:, None, :]) * scale[chart][:, None, None]
+    ring = _ring_faces(uv, chart, parent, org, ext, piece & ~over & ~forced_constant)
     tex_mat = np.array([m.textured for m in scene.materials], bool)
     textured = np.zeros(nchart, bool)
     textured[chart] = tex_mat[scene.material[tri]]
     return Charts(tri=tri, side=side, chart=chart, local=local, ext=ext * scale[:, None],
                   density=chart_density, textured=textured, warnings=tuple(warnings),
                   constant=forced_constant, share=share, aligned=aligned,
-                  capped=int(over.sum()), split=nsplit)
+                  capped=int(over.sum()), split=nsplit, ring_face=ring[0], ring_chart=ring[1],
+                  ring_bary=ring[2], ring_local=ring[3])
 
 
 def _chart_keys(scene: Scene, charts: Charts, cw: np.ndarray, ch: np.ndarray,
@@ -610,7 +692,10 @@ def pack_charts(scene: Scene, charts: Charts, opts: LayoutOptions,
     # draw order: by (page, baked first, draw group (variant + texture), material,
     # triangle, side); duplicates of a deduplicated chart follow and are not drawn
     mat = scene.material[tri]
-    order = np.lexsort((side, tri, mat, draw_groups(scene.materials)[mat], ~baked, face_page))
+    groups = draw_groups(scene.materials)
+    order = np.lexsort((side, tri, mat, groups[mat], ~baked, face_page))
+    ring = _pack_ring(scene, charts, chart[order], is_rep & ~constant, scale, cx, cy, cpage,
+                      groups)
     return Layout(
         face_tri=tri[order].astype(np.int32), face_side=side[order],
         face_page=face_page[order], face_xy=xy[order].astype(np.float32),
@@ -619,7 +704,29 @@ def pack_charts(scene: Scene, charts: Charts, opts: LayoutOptions,
         chart_density=density, page_sizes=np.asarray(packing.page_sizes, np.int32),
         padding=opts.padding, warnings=charts.warnings, face_baked=baked[order],
         chart_scale=scale, chart_constant=constant, chart_rep=rep.astype(np.int32),
-        chart_aligned=aligned)
+        chart_aligned=aligned, **ring)
+
+
+def _pack_ring(scene, charts: Charts, face_chart: np.ndarray, drawn: np.ndarray,
+               scale: np.ndarray, cx: np.ndarray, cy: np.ndarray, cpage: np.ndarray,
+               groups: np.ndarray) -> dict:
+    """The rings of the drawn split pieces placed on their pages (Layout's ring_* fields),
+    sorted by (page, draw group, triangle); each ring face's owner is the first face of
+    its piece in the layout's face order."""
+    if charts.ring_chart is None or not charts.ring_chart.size:
+        return {}
+    rc = charts.ring_chart
+    keep = drawn[rc]
+    rc, rf = rc[keep], charts.ring_face[keep]
+    first = np.full(drawn.size, -1, np.int64)
+    first[face_chart[::-1]] = np.arange(face_chart.size)[::-1]
+    xy = (charts.ring_local[keep] * scale[rc][:, None, None]
+          + np.stack([cx, cy], axis=1)[rc][:, None, :])
+    tri, page = charts.tri[rf], cpage[rc]
+    order = np.lexsort((tri, groups[scene.material[tri]], page))
+    return {"ring_tri": tri[order].astype(np.int32), "ring_side": charts.side[rf][order],
+            "ring_bary": charts.ring_bary[keep][order], "ring_xy": xy[order].astype(np.float32),
+            "ring_page": page[order], "ring_owner": first[rc][order].astype(np.int32)}
 
 
 def make_layout(scene: Scene, opts: LayoutOptions) -> Layout:
@@ -646,8 +753,79 @@ def uv0_offset(uv0: np.ndarray, wrap_s: np.ndarray, wrap_t: np.ndarray) -> np.nd
 
 def face_data(scene: Scene, layout: Layout, faces: np.ndarray | slice = slice(None)) -> FaceData:
     """Gather the bake inputs of ``faces`` (default: all) of a layout."""
-    tri = layout.face_tri[faces]
-    side = layout.face_side[faces].astype(bool)
+    e_front, e_back, uv0, mat = _corner_inputs(scene, layout.face_tri[faces],
+                                               layout.face_side[faces])
+    return FaceData(xy=layout.face_xy[faces], e_front=e_front.astype(np.float32),
+                    e_back=e_back.astype(np.float32), uv0=uv0,
+                    material=mat.astype(np.int32))
+
+
+def ring_data(scene: Scene, layout: Layout, ring: slice) -> FaceData:
+    """The bake inputs of ring faces (parts of faces, :func:`_ring_faces`): every corner
+    attribute interpolated in float64 with the corner's barycentrics in its face."""
+    e_front, e_back, uv0, mat = _corner_inputs(scene, layout.ring_tri[ring],
+                                               layout.ring_side[ring])
+    b = layout.ring_bary[ring]
+
+    def lerp(a):
+        return np.einsum("rjk,rkc->rjc", b, np.asarray(a, np.float64))
+
+    return FaceData(xy=layout.ring_xy[ring], e_front=lerp(e_front).astype(np.float32),
+                    e_back=lerp(e_back).astype(np.float32), uv0=lerp(uv0),
+                    material=mat.astype(np.int32))
+
+
+def page_ring(layout: Layout, page: int) -> slice:
+    """The slice of the ring faces drawn on ``page`` (empty without rings)."""
+    if layout.ring_page is None:
+        return slice(0, 0)
+    lo, hi = np.searchsorted(layout.ring_page, [page, page + 1])
+    return slice(int(lo), int(hi))
+
+
+@dataclass(frozen=True)
+class PageInputs:
+    """What is drawn on one page: its baked faces (global indices ``first`` ..
+    ``first + own - 1``), then its ring faces, whose texels belong to ``ring_owner``
+    (global face indices)."""
+
+    faces: FaceData
+    first: int
+    own: int
+    ring_owner: np.ndarray
+
+    def owners(self, owner: np.ndarray) -> np.ndarray:
+        """Global owner map (``first + i`` per drawn face ``i``, -1 for none) with ring
+        faces replaced by the face they stand for."""
+        k = owner - (self.first + self.own)
+        ring = k >= 0
+        if not ring.any():
+            return owner
+        out = owner.copy()
+        out[ring] = self.ring_owner[k[ring]]
+        return out
+
+
+def page_inputs(scene: Scene, layout: Layout, page: int) -> PageInputs:
+    """The faces drawn on ``page``: its baked faces, then its ring faces."""
+    sl = page_faces(layout, page)
+    faces = face_data(scene, layout, sl)
+    rs = page_ring(layout, page)
+    if rs.stop > rs.start:
+        ring = ring_data(scene, layout, rs)
+        faces = FaceData(*(np.concatenate([getattr(faces, k), getattr(ring, k)])
+                           for k in ("xy", "e_front", "e_back", "uv0", "material")))
+        owners = layout.ring_owner[rs]
+    else:
+        owners = np.zeros(0, np.int32)
+    return PageInputs(faces, sl.start, sl.stop - sl.start, owners)
+
+
+def _corner_inputs(scene: Scene, tri: np.ndarray, side: np.ndarray):
+    """Per face (triangle ``tri``, ``side``): E of the shown side and of the other
+    (float32 as stored), TEXCOORD_0 shifted by whole periods (float64), material; in
+    the face's corner order (reversed for side 1)."""
+    side = side.astype(bool)
     rev = np.where(side[:, None], np.array([0, 2, 1]), np.array([0, 1, 2]))
     rows = tri[:, None]
     ep = scene.e_pos[rows, rev]
@@ -660,9 +838,7 @@ def face_data(scene: Scene, layout: Layout, faces: np.ndarray | slice = slice(No
     ws = np.array([scene.textures[t].wrap_s if t >= 0 else 0 for t in tex_of])[mat]
     wt = np.array([scene.textures[t].wrap_t if t >= 0 else 0 for t in tex_of])[mat]
     uv0 = uv0 - uv0_offset(uv0, ws, wt)
-    return FaceData(xy=layout.face_xy[faces], e_front=e_front.astype(np.float32),
-                    e_back=e_back.astype(np.float32), uv0=uv0,
-                    material=mat.astype(np.int32))
+    return e_front, e_back, uv0, mat
 
 
 def page_faces(layout: Layout, page: int) -> slice:

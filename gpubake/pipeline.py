@@ -27,7 +27,7 @@ from .exchange.html import check_viewer_assets
 from .exchange.images import EXR_WHITE_LUMINANCE, exr_luminance_header, write_image
 from .exchange.upaxis import turn_scene
 from .falsecolor import illuminance_scene
-from .layout import face_data, make_charts, pack_charts, page_faces
+from .layout import make_charts, pack_charts, page_inputs
 from .options import GENERATED, BakeOptions, false_color_table
 from .outdir import check_target, json_bytes, staged
 from .pagestore import Budget, PageStore
@@ -284,10 +284,10 @@ def _check_pages(scene, layout, store: PageStore) -> CheckAccumulator:
     """``--check`` of the final (minimised) pages."""
     check = CheckAccumulator(scene, layout)
     for p in range(layout.page_count):
-        sl = page_faces(layout, p)
+        inp = page_inputs(scene, layout, p)
         lum, owner = store.get(p)
-        check.add(p, tuple(int(v) for v in layout.page_sizes[p]), face_data(scene, layout, sl),
-                  sl.start, BakedPage(p, lum, owner >= 0, owner))
+        check.add(p, tuple(int(v) for v in layout.page_sizes[p]), inp.faces, inp.first,
+                  BakedPage(p, lum, owner >= 0, owner), inp.owners)
     return check
 
 
@@ -404,12 +404,14 @@ def _bake_pages(scene, layout, bake_page, store: PageStore, progress, check=None
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="gpubake-page") as worker:
         pending = None
         for p in range(layout.page_count):
-            sl = page_faces(layout, p)
-            faces = face_data(scene, layout, sl)
+            inp = page_inputs(scene, layout, p)
             size = tuple(int(v) for v in layout.page_sizes[p])
-            page = bake_page(p, size, faces, sl.start)
+            page = bake_page(p, size, inp.faces, inp.first)
+            if inp.ring_owner.size:  # ring texels belong to the piece they fill
+                page = BakedPage(page.index, page.luminance, page.covered,
+                                 inp.owners(page.owner))
             if check is not None:
-                check.add(p, size, faces, sl.start, page)
+                check.add(p, size, inp.faces, inp.first, page, inp.owners)
             if pending is not None:
                 cover.append(pending.result())  # at most two pages in memory
             pending = worker.submit(finish, p, page)

@@ -206,6 +206,16 @@ class Layout:
     chart_rep: np.ndarray | None = None  # (C,) int: chart whose texels this chart shares
     # (C,) bool: texel centres are the source texture's texel centres (gpubake.align)
     chart_aligned: np.ndarray | None = None
+    # the rings of split pieces (gpubake.layout._ring_faces): parts of the neighbouring
+    # pieces' faces drawn with a piece, not exported; sorted by page. (R,) source
+    # triangle, side, page, owner (the face whose texels they fill); (R, 3, 3) float64
+    # barycentrics of each corner in its face; (R, 3, 2) float32 page coordinates
+    ring_tri: np.ndarray | None = None
+    ring_side: np.ndarray | None = None
+    ring_bary: np.ndarray | None = None
+    ring_xy: np.ndarray | None = None
+    ring_page: np.ndarray | None = None
+    ring_owner: np.ndarray | None = None
 
     @property
     def page_count(self) -> int:

@@ -98,8 +98,7 @@ def _bake_ref(scene, lay):
     """Every page of ``lay`` baked by the reference, gutters filled like the output's."""
     out = []
     for p in range(lay.page_count):
-        sl = L.page_faces(lay, p)
-        f = L.face_data(scene, lay, sl)
+        f = L.page_inputs(scene, lay, p).faces  # the page's faces, then its ring
         w, h = (int(v) for v in lay.page_sizes[p])
         lum, cov, _, _ = reference.bake_page(f.xy, f.e_front, f.e_back, f.uv0, f.material,
                                              scene.materials, scene.textures, w, h)
@@ -121,14 +120,13 @@ def _lookup(scene, lay, pages, tri, bary):
     return out
 
 
-def test_bilinear_lookups_across_a_cut_are_as_exact_as_at_a_chart_border(floor):
+def test_bilinear_lookups_across_a_cut_are_exact(floor):
     """Random points of the floor looked up bilinearly, as a viewer does, in the split
     bake (256 pages) and in the unsplit one (1024 page), against the exact L (linear
-    here). Away from every border both are exact to float32; near a cut the split bake's
-    error is bounded like the unsplit chart's at its own outer border (a texel whose
-    centre lies outside its faces holds the nearest point's value, a gutter texel its
-    nearest covered texel): never more than 1.5 texels of the gradient, and no larger
-    than the largest error of the unsplit bake."""
+    here). Both are exact to float32 everywhere but near the chart's outer border (a
+    texel whose centre lies outside its faces holds the nearest point's value, a gutter
+    texel its nearest covered texel: never more than 1.5 texels of the gradient); the
+    cuts add no inexact point, and where both are exact they agree."""
     scene = load_gltf(floor)
     split = L.make_layout(scene, _opts())
     whole = L.make_layout(scene, _opts(1024))
@@ -150,9 +148,10 @@ def test_bilinear_lookups_across_a_cut_are_as_exact_as_at_a_chart_border(floor):
     assert err_s.max() <= 1.5 * g and err_w.max() <= 1.5 * g
     assert err_s.max() <= err_w.max() * (1 + 1e-6)
     rel = TOL.rel_p999 * exact.max()
-    # the cut moves few points off exactness: those in the texels along the cuts
-    cut_frac = float(np.mean(err_s > rel)) - float(np.mean(err_w > rel))
-    assert 0 < cut_frac < 0.05, cut_frac
+    # the cuts move no point off exactness: each piece's box has a texel more on every
+    # side, filled by its ring (the neighbouring pieces' faces clipped to the box)
+    assert split.ring_tri is not None and split.ring_tri.size > 0
+    assert not ((err_s > rel) & (err_w <= rel)).any(), int(((err_s > rel) & (err_w <= rel)).sum())
     both = (err_w <= rel) & (err_s <= rel)
     assert both.mean() > 0.9
     assert np.abs(got_s - got_w)[both].max() <= 2 * rel
