@@ -35,8 +35,8 @@ import bench_bake  # noqa: E402
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--only", nargs="*", choices=["bake", "error", "scale", "dask"],
-                    default=["bake", "error", "scale", "dask"])
+    ap.add_argument("--only", nargs="*", choices=["bake", "error", "align", "scale", "dask"],
+                    default=["bake", "error", "align", "scale", "dask"])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--4m", dest="four", action="store_true")
     ap.add_argument("--peer", action="store_true",
@@ -68,6 +68,12 @@ def main(argv=None) -> int:
                               points=50_000 if a.quick else 200_000,
                               repeat=1 if a.quick else 3)
         emit("error", res, bench_error.tables(res))
+    if "align" in a.only:
+        import bench_align
+
+        res = bench_align.run(repeat=1 if a.quick else 3,
+                              points=50_000 if a.quick else 200_000)
+        emit("align", res, bench_align.table(res))
     if "scale" in a.only:
         import bench_scale
 
