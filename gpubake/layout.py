@@ -406,6 +406,9 @@ class Charts:
     aligned: np.ndarray | None = None  # (C,) bool: on the texture's texel grid (align)
     capped: int = 0  # charts whose density was capped (a single face larger than a page)
     split: int = 0  # charts larger than a page split into pieces
+    # split charts and their pieces (both sides), the pieces' texels (boxes) and what
+    # the same charts would have taken capped to a page
+    split_info: dict | None = None
     # the ring of each split piece (_ring_faces): (R,) face index (into tri/side) and
     # chart; (R, 3, 3) barycentrics of each corner in its face; (R, 3, 2) chart-local
     ring_face: np.ndarray | None = None
@@ -546,11 +549,23 @@ def make_charts(scene: Scene, opts: LayoutOptions) -> Charts:
 
     # chart boxes, the pieces of a split chart on whole texels of its grid (an unsplit
     # chart's box starts at its own corner); cap single faces that exceed a page
+    cmin, cmax = _boxes(uv, chart, nchart)
+    split_info = {"charts": 0, "pieces": 0, "texels": 0, "texels_if_capped": 0}
     if nsplit:  # both sides: a negative side is split with its positive side
         pieces = np.bincount(parent, minlength=2 * nfront)
         warnings.append(f"{int((pieces > 1).sum())} chart(s) larger than a page split into "
                         f"{int(pieces[pieces > 1].sum())} pieces at full density")
-    cmin, cmax = _boxes(uv, chart, nchart)
+        # what splitting costs against capping: the pieces' boxes vs the whole chart's
+        # box at the capped density
+        big_p = np.nonzero(pieces > 1)[0]
+        pmin = np.full((pieces.size, 2), np.inf)
+        pmax = np.full((pieces.size, 2), -np.inf)
+        np.minimum.at(pmin, parent, cmin)
+        np.maximum.at(pmax, parent, cmax)
+        pext = (pmax - pmin)[big_p]
+        capped_ext = pext * np.minimum(1.0, (limit - 1) / pext.max(axis=1))[:, None]
+        split_info = {"charts": int(big_p.size), "pieces": int(pieces[big_p].sum()),
+                      "texels": 0, "texels_if_capped": int(np.ceil(capped_ext).prod(1).sum())}
     gmin = np.full((2 * nfront, 2), np.inf)
     np.minimum.at(gmin, parent, cmin)
     org = gmin[parent] + np.floor(cmin - gmin[parent])
@@ -582,13 +597,16 @@ def make_charts(scene: Scene, opts: LayoutOptions) -> Charts:
         chart_density = chart_density * scale
     local = (uv - org[chart][:, None, :]) * scale[chart][:, None, None]
     ring = _ring_faces(uv, chart, parent, org, ext, piece & ~over & ~forced_constant)
+    if split_info["charts"]:
+        split_info["texels"] = int(np.ceil(ext[piece] * scale[piece, None]).prod(axis=1).sum())
     tex_mat = np.array([m.textured for m in scene.materials], bool)
     textured = np.zeros(nchart, bool)
     textured[chart] = tex_mat[scene.material[tri]]
     return Charts(tri=tri, side=side, chart=chart, local=local, ext=ext * scale[:, None],
                   density=chart_density, textured=textured, warnings=tuple(warnings),
                   constant=forced_constant, share=share, aligned=aligned,
-                  capped=int(over.sum()), split=nsplit, ring_face=ring[0], ring_chart=ring[1],
+                  capped=int(over.sum()), split=nsplit, split_info=split_info,
+                  ring_face=ring[0], ring_chart=ring[1],
                   ring_bary=ring[2], ring_local=ring[3])
 
 

@@ -253,6 +253,7 @@ def _bake_into(scene, charts, layout, stage, stem, opts, progress, timings, page
     report = _report(scene, final, renderer, opts, page_cover, files, hdr_files, spilled,
                      colourer, mini, exported, timings, check)
     report["layout"].update(capped_charts=charts.capped, split_charts=charts.split,
+                            split=charts.split_info or {},
                             texture_alignment=texture_alignment(scene, final))
     return report
 

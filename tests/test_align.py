@@ -73,10 +73,11 @@ def spec(repeats: float, mapping: str = "plain", nx=8, ny=4, wrap=REPEAT) -> Sce
         textures=[TextureSpec(checker(), fmt="exr", wrap_s=wrap, wrap_t=wrap)])
 
 
-def _opts(align=True, **kw):
+def _opts(align=True, max_error=0.0, **kw):
     return BakeOptions(layout=L.LayoutOptions(atlas_size=1024, texel_size=0.1,
                                               texture_align=align),
-                       hdr=True, quiet=True, minimise=MinimiseOptions(max_error=0), **kw)
+                       hdr=True, quiet=True, minimise=MinimiseOptions(max_error=max_error),
+                       **kw)
 
 
 def _errors(path, out, opts, mapping="plain", repeats=1.0):
@@ -149,10 +150,14 @@ def test_resampling_blurs_the_checkerboard(tmp_path):
 @pytest.mark.gl
 @pytest.mark.parametrize("mapping", ["rot90", "mirror"])
 def test_rotated_and_mirrored_mappings_are_aligned(tmp_path, mapping):
+    """With minimisation on (the default 0.5 LSB): it never rescales a textured chart, so
+    the aligned charts stay on the texture's grid."""
     path = write_scene(tmp_path / "plane.glb", spec(2.5, mapping))
-    errs, rep = _errors(path, tmp_path / "out", _opts(), mapping=mapping, repeats=2.5)
+    errs, rep = _errors(path, tmp_path / "out", _opts(max_error=0.5), mapping=mapping,
+                        repeats=2.5)
     assert max(errs.values()) <= TOL.rel_p999, errs
     assert rep["layout"]["texture_alignment"]["aligned_charts"] == 2
+    assert rep["minimisation"]["scaled_charts"] == 0
 
 
 @pytest.mark.gl

@@ -92,6 +92,11 @@ def test_split_floor_keeps_every_texel_and_matches_the_reference(floor, tmp_path
     assert rep["atlases"]["count"] > 1
     assert rep["layout"]["density_texels_per_m"]["min"] == pytest.approx(DENSITY)
     assert not any("capped" in w for w in rep["layout"]["warnings"])
+    # what the split costs against a cap, in the report
+    sp = rep["layout"]["split"]
+    assert sp["charts"] == rep["layout"]["split_charts"] == 1 and sp["pieces"] > 1
+    assert rep["layout"]["capped_charts"] == 0
+    assert covered <= sp["texels"] and sp["texels_if_capped"] < 0.5 * sp["texels"], sp
 
 
 def _bake_ref(scene, lay):
