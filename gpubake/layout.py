@@ -169,7 +169,12 @@ def _spawnable_main():
             main.__file__ = path
 
 
-def _run_pools(jobs, opts, warnings, names, ctx, workers):
+def _run_pools(jobs, opts, warnings, names, ctx, workers, fn=None):
+    """Jobs on a pool of ``workers``; a job that crashes its helper, or a pool in which
+    no job finishes for ``xatlas_timeout_s`` (xatlas can hang in its own threads), is
+    retried alone in a fresh helper, then falls back to box projection. fn: the job
+    function (default :func:`_xatlas_job`; tests pass others)."""
+    fn = _xatlas_job if fn is None else fn
     results: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(jobs)
     pending = [i for i in range(len(jobs)) if jobs[i][0].shape[0] > 0]
     attempt_single = False
@@ -179,24 +184,29 @@ def _run_pools(jobs, opts, warnings, names, ctx, workers):
                                       mp_context=ctx, initializer=die_with_parent,
                                       initargs=(os.getpid(),))
         batch = pending[:1] if attempt_single else pending
-        futs = {pool.submit(_xatlas_job, jobs[i]): i for i in batch}
-        failed = []
+        futs = {pool.submit(fn, jobs[i]): i for i in batch}
         broken = False
         try:
-            for fut in cf.as_completed(futs, timeout=opts.xatlas_timeout_s * max(
-                    1, len(batch) / workers)):
-                i = futs[fut]
-                try:
-                    results[i] = fut.result()
-                except cf.process.BrokenProcessPool:
+            left = set(futs)
+            while left:
+                # each finished job gives the running ones another full time-out: a
+                # hung job is noticed after xatlas_timeout_s, not after its turn in
+                # the queue times the time-out
+                done, left = cf.wait(left, timeout=opts.xatlas_timeout_s,
+                                     return_when=cf.FIRST_COMPLETED)
+                if not done:
                     broken = True
-                    failed.append(i)
-                except Exception as exc:  # noqa: BLE001
-                    warnings.append(f"xatlas failed on {names[i]} ({exc}); box projection used")
-                    results[i] = box_unwrap(*jobs[i])
-        except cf.TimeoutError:
-            broken = True
-            failed.extend(i for f, i in futs.items() if not f.done())
+                    break
+                for fut in done:
+                    i = futs[fut]
+                    try:
+                        results[i] = fut.result()
+                    except cf.process.BrokenProcessPool:
+                        broken = True
+                    except Exception as exc:  # noqa: BLE001
+                        warnings.append(f"xatlas failed on {names[i]} ({exc}); box "
+                                        "projection used")
+                        results[i] = box_unwrap(*jobs[i])
         finally:
             if broken:
                 for p in list(getattr(pool, "_processes", {}).values()):

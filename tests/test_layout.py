@@ -185,3 +185,26 @@ print("ok")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        timeout=300)
     assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr
+
+
+def test_a_hung_unwrap_falls_back_after_one_timeout():
+    """One of 20 jobs hangs (xatlas can, in its own threads): the other 19 finish, the
+    hung one is retried alone, then box-projected with a warning. The pool notices
+    after ``xatlas_timeout_s`` without progress, not after the whole batch's share
+    (20 jobs / 2 helpers x 1 s before: >= 11 s with the retry)."""
+    import multiprocessing as mp
+    import time
+
+    from helpers.hang import hang_on_negative
+
+    tri = np.array([[[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[1, 0, 0], [1, 1, 0], [0, 1, 0]]],
+                   np.float64)
+    jobs = [(tri, 10.0)] * 19 + [(tri, -1.0)]
+    names = [f"job{i}" for i in range(20)]
+    warnings: list[str] = []
+    t = time.perf_counter()
+    res = L._run_pools(jobs, L.LayoutOptions(xatlas_timeout_s=1.0, workers=2), warnings,
+                       names, mp.get_context("spawn"), 2, fn=hang_on_negative)
+    assert all(r[0].shape == (2, 3, 2) for r in res)
+    assert warnings == ["xatlas crashed or timed out on job19; box projection used"]
+    assert time.perf_counter() - t < 8.0  # a hang guard: 2 time-outs and the spawns
