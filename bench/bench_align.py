@@ -30,8 +30,7 @@ for p in (ROOT, HERE):
         sys.path.insert(0, str(p))
 
 from bench_bake import fmt_table, machine, renderer, set_lp_threads  # noqa: E402
-from bench_error import (capture_layout, evaluate, exact_luminance,  # noqa: E402
-                         sample_points)
+from bench_error import capture_layout, evaluate, exact_luminance, sample_points  # noqa: E402
 
 
 def scenes(cache: Path) -> list[tuple[str, Path]]:
