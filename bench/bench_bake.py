@@ -276,7 +276,7 @@ def throughput(scene, layout, pages=None, repeat: int = 1, progress: bool = True
         t_read = median([read_back(baker) for _ in range(2)])
         cov = page.covered
         ncov = int(cov.sum())
-        owner_mat = fmat[page.owner[cov]]
+        owner_mat = fmat[inp.owners(page.owner)[cov]]  # ring texels: the piece they fill
         fr: dict = {}
         for mi, n in zip(*np.unique(owner_mat, return_counts=True)):
             feats = tuple(sorted(scene.materials[int(mi)].features()))

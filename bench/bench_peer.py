@@ -322,8 +322,9 @@ def gpubake_pages(scene, layout, repeat: int) -> tuple[list, list, list[dict], s
             page = bake_page(p, size, faces, sl.start)
             t_bake += time.perf_counter() - t
             t = time.perf_counter()
-            cov = page.owner >= 0
-            chart_id = np.where(cov, layout.face_chart[np.maximum(page.owner, 0)], -1)
+            owner = inp.owners(page.owner)  # ring texels: the piece they fill
+            cov = owner >= 0
+            chart_id = np.where(cov, layout.face_chart[np.maximum(owner, 0)], -1)
             filled.append(post.fill_gutter(page.luminance, cov, chart_id=chart_id))
             covered.append(cov)
             t_fill += time.perf_counter() - t
