@@ -33,6 +33,7 @@ from .minimise import MinimiseOptions
 
 BACKENDS = ("gl", "reference")
 GL_BACKENDS = ("auto", "egl", "osmesa")
+PAGE_SPILLS = ("auto", "disk", "redraw")  # float pages beyond --page-memory (pagestore.py)
 GENERATED = "generated"  # false_color value of a scale made from fc_max, fc_steps...
 FC_QUANTITIES = tuple(QUANTITY_UNITS)  # what false colours can show
 # how messages name options while build_options assembles a BakeOptions ("cli": flags)
@@ -157,9 +158,14 @@ SPECS: tuple[Spec, ...] = (
          "(slow, exact)", choices=BACKENDS),
     Spec("check", "bool", False, "also bake with the reference and add a 'check' block to "
          "report.json"),
-    Spec("page_memory", "int", 2048, "float pages kept in memory between the passes "
-         "(default 2048 MB: a 2048^2 page is 64 MB); the rest wait on disk; 0: all on disk",
+    Spec("page_memory", "int", 512, "float pages kept in memory between the passes "
+         "(default 512 MB: a 2048^2 page is 64 MB); the rest per --page-spill; 0: none kept",
          lo=0, hi=1 << 24, runtime=True, metavar="MB"),
+    Spec("page_spill", "str", "auto", "float pages beyond --page-memory: disk (written to "
+         "the output's temporary folder, read back), redraw (drawn again when needed: "
+         "nothing on disk, memory follows the pages in flight) or auto (default: redraw "
+         "on a hardware GPU, disk on a software rasterizer such as llvmpipe, where a "
+         "draw costs more than the disk)", choices=PAGE_SPILLS, runtime=True),
     Spec("gl", "str", "auto", "OpenGL context: auto (EGL, then OSMesa; $GPUBAKE_GL_BACKEND "
          "overrides), egl or osmesa", choices=GL_BACKENDS, runtime=True),
     Spec("device", "int", None, "EGL device index", lo=0, hi=1024, optional=True,
@@ -207,7 +213,10 @@ class BakeOptions:
     fc_quantity: str = "luminance"  # "luminance" (cd/m2) or "illuminance" (lux)
     hdr: bool = False
     png: str = "fast"  # atlas PNG encoding: "fast" or "small" (images.PNG_COMPRESSION)
-    page_memory_mb: int = 2048  # float pages kept in memory between passes; beyond: disk
+    # float pages kept in memory between passes: 512 MB keeps the 1M-triangle hall
+    # building (160 pages) under 2 GiB peak RSS (BENCHMARKS.md, section 10)
+    page_memory_mb: int = 512
+    page_spill: str = "auto"  # beyond page_memory_mb: disk, redraw, auto (pagestore.py)
     check: bool = False
     gzip: bool = False
     collision: bool = True
@@ -230,7 +239,8 @@ class BakeOptions:
         for name, value in (("backend", self.backend), ("gl", self.gl_backend),
                             ("tonemap", self.tonemap), ("primaries", self.primaries),
                             ("fc_palette", self.fc_palette), ("png", self.png),
-                            ("fc_quantity", self.fc_quantity), ("up", self.up)):
+                            ("fc_quantity", self.fc_quantity), ("up", self.up),
+                            ("page_spill", self.page_spill)):
             _check_value(SPEC[name], value, _label(SPEC[name], style))
         for f in self.formats:
             if f not in FORMATS:
@@ -575,7 +585,8 @@ def _assemble(base: BakeOptions, flat: dict[str, Any], style: str) -> BakeOption
             fc_log=flat["fc_log"], fc_palette=flat["fc_palette"], fc_smooth=flat["fc_smooth"],
             fc_contours=flat["fc_contours"], fc_quantity=flat["fc_quantity"],
             hdr=flat["hdr"], png=flat["png"], up=flat["up"],
-            page_memory_mb=flat["page_memory"], check=flat["check"], gzip=flat["gzip"],
+            page_memory_mb=flat["page_memory"], page_spill=flat["page_spill"],
+            check=flat["check"], gzip=flat["gzip"],
             collision=flat["collision"], viewer_assets=flat["viewer_assets"],
             quiet=flat["quiet"])
     finally:

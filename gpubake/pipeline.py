@@ -213,7 +213,8 @@ def _bake_into(scene, charts, layout, stage, stem, opts, progress, timings, page
     minimising = opts.minimise.max_error > 0
 
     t = time.perf_counter()
-    full_store = PageStore(stage / ".float-full", budget)
+    spill = _spill_policy(opts, renderer)
+    full_store = _store(spill, budget, stage / ".float-full", scene, layout, bake_page)
     check = CheckAccumulator(scene, layout) if opts.check and not minimising else None
     stats_acc, page_cover = _pass_full(scene, layout, bake_page, full_store, progress, check,
                                        opts.primaries)
@@ -224,19 +225,17 @@ def _bake_into(scene, charts, layout, stage, stem, opts, progress, timings, page
     colourer = Colourer(opts, stats, table, gl)
     timings["color"] = time.perf_counter() - t
 
-    final, final_store, mini, spilled = layout, full_store, None, {"full": 0}
+    final, final_store, mini = layout, full_store, None
     if minimising:
         t = time.perf_counter()
         final, final_store, page_cover, mini = _minimise(
             scene, charts, layout, full_store, page_cover, stage, colourer, bake_page, opts,
-            progress, budget)
+            progress, budget, spill)
         if opts.check:
             check = _check_pages(scene, final, final_store)
         timings["minimise"] = time.perf_counter() - t
-    spilled["full"] = full_store.spilled
     if final_store is not full_store:
         full_store.close()  # the minimised pages replace the full-density ones
-        spilled["final"] = final_store.spilled
 
     t = time.perf_counter()
     files, hdr_files, t_pack = _pass_write(final, final_store, colourer, stage, opts, table,
@@ -250,7 +249,13 @@ def _bake_into(scene, charts, layout, stage, stem, opts, progress, timings, page
                       viewer_assets=opts.viewer_assets)
     timings["export"] = time.perf_counter() - t
     progress("export", 1, 1)
-    report = _report(scene, final, renderer, opts, page_cover, files, hdr_files, spilled,
+    # pages that did not fit --page-memory: written to disk, or drawn again
+    kept = {"policy": spill, "spilled": {"full": full_store.spilled},
+            "redrawn": {"full": full_store.redrawn}}
+    if final_store is not full_store:
+        kept["spilled"]["final"] = final_store.spilled
+        kept["redrawn"]["final"] = final_store.redrawn
+    report = _report(scene, final, renderer, opts, page_cover, files, hdr_files, kept,
                      colourer, mini, exported, timings, check)
     report["layout"].update(capped_charts=charts.capped, split_charts=charts.split,
                             split=charts.split_info or {},
@@ -340,7 +345,7 @@ def _pass_write(layout, store: PageStore, colourer, stage: Path, opts: BakeOptio
     return files, hdr_files, t_pack
 
 
-def _report(scene, layout, renderer, opts, page_cover, files, hdr_files, spilled, colourer,
+def _report(scene, layout, renderer, opts, page_cover, files, hdr_files, kept, colourer,
             mini, exported, timings, check) -> dict:
     npages = layout.page_count
     page_texels = [int(w * h) for w, h in layout.page_sizes]
@@ -356,8 +361,10 @@ def _report(scene, layout, renderer, opts, page_cover, files, hdr_files, spilled
             "utilisation": [c / n for c, n in zip(page_cover, page_texels)],
             "utilisation_overall": covered_total / max(sum(page_texels), 1),
             "covered_texels": covered_total,
-            # float pages that did not fit in --page-memory and went to disk
-            "float_pages_spilled": spilled,
+            # float pages that did not fit in --page-memory (--page-spill: disk or redraw)
+            "page_spill": kept["policy"],
+            "float_pages_spilled": kept["spilled"],
+            "float_pages_redrawn": kept["redrawn"],
         },
         "layout": {
             "faces": layout.face_count,
@@ -383,6 +390,33 @@ def _report(scene, layout, renderer, opts, page_cover, files, hdr_files, spilled
     return report
 
 
+def _spill_policy(opts: BakeOptions, renderer: str) -> str:
+    """--page-spill auto: ``redraw`` on a hardware GPU, ``disk`` on a software
+    rasterizer (llvmpipe, softpipe, SwiftShader), the reference backend or a page baker
+    of unknown cost, where a draw costs more than writing and reading back a page."""
+    if opts.page_spill != "auto":
+        return opts.page_spill
+    soft = ("llvmpipe", "softpipe", "swrast", "swiftshader", "reference", "external")
+    return "disk" if any(k in renderer.lower() for k in soft) else "redraw"
+
+
+def _store(spill: str, budget: Budget, folder: Path, scene, layout, bake_page) -> PageStore:
+    if spill == "disk":
+        return PageStore(budget, folder=folder)
+    return PageStore(budget, redraw=_redrawer(scene, layout, bake_page))
+
+
+def _redrawer(scene, layout, bake_page):
+    """``redraw(p)``: page ``p`` of ``layout`` drawn again, as :func:`_bake_pages` drew it
+    (--page-spill redraw: the page stores' source for pages beyond --page-memory)."""
+    def rebake(p: int) -> BakedPage:
+        inp = page_inputs(scene, layout, p)
+        page = bake_page(p, tuple(int(v) for v in layout.page_sizes[p]), inp.faces, inp.first)
+        return BakedPage(page.index, page.luminance, page.covered, inp.owners(page.owner))
+
+    return rebake
+
+
 def _bake_pages(scene, layout, bake_page, store: PageStore, progress, check=None,
                 stats_acc=None) -> list[int]:
     """Bake every page of ``layout`` into ``store``; returns the covered-texel count of
@@ -393,7 +427,7 @@ def _bake_pages(scene, layout, bake_page, store: PageStore, progress, check=None
     face_area = face_texel_area(layout) if stats_acc is not None else None
 
     def finish(p: int, page: BakedPage) -> int:
-        # statistics and spill of page p, on a worker thread while page p + 1 is drawn;
+        # statistics and storing of page p, on a worker thread while page p + 1 is drawn;
         # one worker, pages in order: the float sums are deterministic
         if stats_acc is not None:
             stats_acc.add_values(*page_values(page.luminance, page.owner, face_area,
@@ -423,7 +457,7 @@ def _bake_pages(scene, layout, bake_page, store: PageStore, progress, check=None
 
 
 def _minimise(scene, charts, full, full_store, full_cover, stage, colourer, bake_page, opts,
-              progress, budget):
+              progress, budget, spill):
     """Choose chart densities from the full bake, bake the minimised layout, verify it
     against the full bake and give charts that miss the bound their density back."""
     from . import minimise
@@ -453,7 +487,8 @@ def _minimise(scene, charts, full, full_store, full_cover, stage, colourer, bake
     scale, constant = dec.scale.copy(), dec.constant.copy()
     for attempt in range(3):
         final = pack_charts(scene, charts, opts.layout, scale, constant)
-        final_store = PageStore(stage / f".float-final{attempt}", budget)
+        final_store = _store(spill, budget, stage / f".float-final{attempt}", scene, final,
+                             bake_page)
         cover = _bake_pages(scene, final, bake_page, final_store, progress)
         err = minimise.verify(full, final, charts, full_pages, final_store.get, display)
         bad = err > opts.minimise.max_error

@@ -202,9 +202,11 @@ def test_replace_validates():
 
 # ---------------------------------------------------------------- output_dict
 def test_output_dict_excludes_runtime_fields():
-    o = build_options({"quiet": True, "gl": "egl", "device": 1, "page_memory": 0})
+    o = build_options({"quiet": True, "gl": "egl", "device": 1, "page_memory": 0,
+                       "page_spill": "redraw"})
     d = o.output_dict()
-    for k in ("quiet", "gl_backend", "device", "page_memory_mb", "gl", "page_memory"):
+    for k in ("quiet", "gl_backend", "device", "page_memory_mb", "gl", "page_memory",
+              "page_spill"):
         assert k not in d, k
     for k in ("workers", "xatlas_timeout_s"):
         assert k not in d["layout"], k
@@ -215,7 +217,7 @@ def test_output_dict_excludes_runtime_fields():
 
 
 def test_runtime_specs_are_those_excluded():
-    assert set(RUNTIME) == {"page_memory", "gl", "device", "quiet"}
+    assert set(RUNTIME) == {"page_memory", "page_spill", "gl", "device", "quiet"}
 
 
 # ---------------------------------------------------------------- front ends and choices

@@ -326,7 +326,7 @@ def test_page_store_budget_spills_and_returns_memory(tmp_path):
         return BakedPage(i, rgba[:, :, :3], owner >= 0, owner), rgba[:, :, :3].copy(), owner
 
     budget = Budget(2 * 8 * 16 * 16)  # room for two pages
-    store = PageStore(tmp_path / "spill", budget)
+    store = PageStore(budget, folder=tmp_path / "spill")
     kept = {}
     for i in range(3):
         pg, lum, owner = page(i)
@@ -343,19 +343,52 @@ def test_page_store_budget_spills_and_returns_memory(tmp_path):
     assert budget.left == 2 * 8 * 16 * 16 and not (tmp_path / "spill").exists()
 
 
-def test_pages_in_memory_or_on_disk_give_the_same_bytes(tmp_path, room_path):
+def test_page_store_redraws_what_it_does_not_keep():
+    from gpubake.pagestore import Budget, PageStore
+    from gpubake.stages import BakedPage
+
+    def draw(i):
+        rgba = np.full((8, 16, 4), float(i), np.float32)
+        owner = np.full((8, 16), i, np.int32)
+        return BakedPage(i, rgba[:, :, :3], owner >= 0, owner)
+
+    drawn = []
+    budget = Budget(8 * 16 * 16)  # room for one page
+    store = PageStore(budget, redraw=lambda i: drawn.append(i) or draw(i))
+    for i in range(3):
+        store.put(i, draw(i))
+    assert store.not_kept == 2 and budget.left == 0 and drawn == []
+    for i in (0, 1, 2, 2):
+        lum, owner = store.get(i)
+        assert (lum == i).all() and (owner == i).all()
+    assert drawn == [1, 2, 2] and store.redrawn == 3
+    with pytest.raises(ValueError):
+        PageStore(budget)
+
+
+@pytest.mark.parametrize("spill", ["disk", "redraw"])
+def test_pages_in_memory_on_disk_or_redrawn_give_the_same_bytes(tmp_path, room_path, spill):
+    """--page-memory 0 (no page kept) with either --page-spill gives the bytes of a bake
+    that keeps every page in memory; redraw writes nothing to disk."""
     outs = {}
     for mb in (0, 4096):
         out = tmp_path / f"m{mb}"
         assert main(["bake", str(room_path), "-o", str(out), "--atlas-size", "512",
                      "--texel-size", "0.1", "--no-texture-density", "--hdr",
-                     "--page-memory", str(mb), "-q"]) == 0
+                     "--page-memory", str(mb), "--page-spill", spill, "-q"]) == 0
         rep = json.loads((out / "report.json").read_text())
         outs[mb] = (out, rep)
     (a, ra), (b, rb) = outs[0], outs[4096]
     n = ra["atlases"]["count"]
-    assert ra["atlases"]["float_pages_spilled"]["full"] >= n
+    assert ra["atlases"]["page_spill"] == spill
+    if spill == "disk":
+        assert ra["atlases"]["float_pages_spilled"]["full"] >= n
+        assert sum(ra["atlases"]["float_pages_redrawn"].values()) == 0
+    else:
+        assert ra["atlases"]["float_pages_redrawn"]["full"] >= n
+        assert sum(ra["atlases"]["float_pages_spilled"].values()) == 0
     assert sum(rb["atlases"]["float_pages_spilled"].values()) == 0
+    assert sum(rb["atlases"]["float_pages_redrawn"].values()) == 0
     files = sorted(p.name for p in a.iterdir() if p.name != "report.json")
     assert files == sorted(p.name for p in b.iterdir() if p.name != "report.json")
     import OpenImageIO as oiio
@@ -372,3 +405,15 @@ def test_pages_in_memory_or_on_disk_give_the_same_bytes(tmp_path, room_path):
             assert (a / f).read_bytes() == (b / f).read_bytes(), f
     assert any(f.endswith(".exr") for f in files)
     assert not [p for p in a.iterdir() if p.name.startswith(".")]
+
+
+def test_page_spill_auto_follows_the_renderer():
+    from gpubake.options import build_options
+    from gpubake.pipeline import _spill_policy
+
+    auto = build_options({})
+    assert auto.page_spill == "auto" and auto.page_memory_mb == 512
+    assert _spill_policy(auto, "llvmpipe (LLVM 15.0.6, 256 bits)") == "disk"
+    assert _spill_policy(auto, "reference (float64 NumPy)") == "disk"
+    assert _spill_policy(auto, "NVIDIA H100 80GB HBM3/PCIe/SSE2") == "redraw"
+    assert _spill_policy(build_options({"page_spill": "disk"}), "NVIDIA H100") == "disk"
