@@ -322,10 +322,9 @@ def gpubake_pages(scene, layout, repeat: int) -> tuple[list, list, list[dict], s
             page = bake_page(p, size, faces, sl.start)
             t_bake += time.perf_counter() - t
             t = time.perf_counter()
-            owner = inp.owners(page.owner)  # ring texels: the piece they fill
-            cov = owner >= 0
-            chart_id = np.where(cov, layout.face_chart[np.maximum(owner, 0)], -1)
-            filled.append(post.fill_gutter(page.luminance, cov, chart_id=chart_id))
+            cov = page.owner >= 0
+            # as pipeline._pass_write fills a page (charts never mix: no chart map)
+            filled.append(post.fill_gutter(page.luminance, cov))
             covered.append(cov)
             t_fill += time.perf_counter() - t
         runs.append({"init": t_init, "bake": t_bake, "fill": t_fill,
