@@ -107,11 +107,12 @@ class GLColour:
         self.fbo.viewport = (0, 0, w, h)
         ctx.disable(moderngl.DEPTH_TEST)
         self.vao.render(moderngl.TRIANGLES, vertices=3)
+        # RGB read back by GL (glReadPixels GL_RGB): the same bytes as slicing the RGBA
+        # attachment, without NumPy's strided 3-of-4 copy (~70 ms per 2048^2 page)
         if self.output == "float":
-            out = np.frombuffer(self.dst.read(), np.float32).reshape(h, w, 4)
-        else:
-            out = np.frombuffer(self.dst.read(), np.uint8).reshape(h, w, 4)
-        return np.ascontiguousarray(out[:, :, :3])
+            return np.frombuffer(self.fbo.read(components=3, dtype="f4"),
+                                 np.float32).reshape(h, w, 3)
+        return np.frombuffer(self.fbo.read(components=3, dtype="f1"), np.uint8).reshape(h, w, 3)
 
     def release(self) -> None:
         """Free the textures, framebuffer and vertex array (idempotent; the program is
