@@ -29,7 +29,11 @@ Rules (:func:`aligned_groups`):
 
 Tolerance: ``tol_px`` plus 1e-6 of the largest pixel coordinate involved. TEXCOORD_0
 is float32 in glTF (relative rounding 2^-24 = 6e-8 of |uv|), and positions are
-float32 too; 1e-6 leaves a margin of ~16 over both.
+float32 too; 1e-6 leaves a margin of ~16 over both. Coordinates are first moved by
+whole periods to around the mesh's mean, and faces beyond :data:`MAX_PX` pixels are
+not aligned, so the tolerance stays within 0.12 px (a real seam of a few pixels far
+out is never taken for a rounding error). Every face of a group is within
+:data:`GROUP_NORMAL_COS` of its first face's normal.
 """
 
 from __future__ import annotations
@@ -41,6 +45,14 @@ from .stages import CLAMP_TO_EDGE, MIRRORED_REPEAT
 
 #: joined faces' unit normals have a dot product of at least this (~0.08 degrees)
 NORMAL_COS = 1.0 - 1e-6
+#: every face of a group is within this of its first face's normal (0.5 degrees): a
+#: gently curved surface, whose neighbours all pass NORMAL_COS, is not one plane (its
+#: density would drift and, bent far enough, its projection would fold)
+GROUP_NORMAL_COS = float(np.cos(np.radians(0.5)))
+#: texture pixel coordinates larger than this (after centring) are not aligned: float32
+#: TEXCOORD_0 holds them to ~6e-8 of their size, which the tolerance follows (1e-6 |px|:
+#: <= 0.1 px here); 1e5 px is a 180 m floor at 560 texels/m
+MAX_PX = 1e5
 
 
 def wrap_period(mode: int, n: int) -> float:
@@ -127,10 +139,15 @@ def aligned_groups(pos: np.ndarray, uv0: np.ndarray, vid: np.ndarray,
     t = pos.shape[0]
     dim = np.array(size, np.float64)
     period = np.array([wrap_period(wrap[0], size[0]), wrap_period(wrap[1], size[1])])
-    px = uv0 * dim
-    none = (np.full(t, -1, np.int64), px, np.zeros(0))
     if t == 0:
-        return none
+        return np.full(0, -1, np.int64), uv0 * dim, np.zeros(0)
+    # whole periods off the mesh's coordinates, around its mean (the lookups are the same):
+    # tiles far from the origin keep float precision
+    uvp = period / dim  # in texture coordinates: 1 (REPEAT), 2 (MIRRORED), inf (CLAMP)
+    fin = np.isfinite(uvp)
+    shift = np.zeros(2)
+    shift[fin] = np.round(uv0.reshape(-1, 2).mean(axis=0)[fin] / uvp[fin]) * uvp[fin]
+    px = (uv0 - shift) * dim
     e1, e2, dg, ok = _face_maps(pos, px)
     n = np.cross(e1, e2)
     nn = np.linalg.norm(n, axis=1)
@@ -139,6 +156,7 @@ def aligned_groups(pos: np.ndarray, uv0: np.ndarray, vid: np.ndarray,
     ok &= (nn > 0) & (area_px > 0) & np.isfinite(px).all(axis=(1, 2))
     nhat = n / np.where(nn > 0, nn, 1.0)[:, None]
     mag = np.abs(px).max(axis=(1, 2))
+    ok &= mag <= MAX_PX
 
     # edges that join two faces
     oa, ob, fa, ca0, ca1, fb, cb0, cb1 = _pairs(vid)
@@ -198,6 +216,7 @@ def aligned_groups(pos: np.ndarray, uv0: np.ndarray, vid: np.ndarray,
     np.maximum.at(gmag, lab, np.abs(sh).max(axis=(1, 2)))
     allok = np.ones(ng, bool)
     np.logical_and.at(allok, lab, ok)
+    np.logical_and.at(allok, lab, np.einsum("ij,ij->i", nhat, nhat[ref][lab]) >= GROUP_NORMAL_COS)
     m = np.transpose(coef[:, 1:, :], (0, 2, 1))  # (ng, 2, 2): px per metre along (s, t)
     sv = np.linalg.svd(m, compute_uv=False)
     area = np.bincount(lab, area_px, minlength=ng)

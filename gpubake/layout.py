@@ -293,13 +293,16 @@ def _split_pieces(uv: np.ndarray, limit: int) -> list[np.ndarray]:
     return sorted(out, key=lambda q: int(q[0]))
 
 
-def split_charts(uv: np.ndarray, chart: np.ndarray, n: int,
-                 limit: int) -> tuple[np.ndarray, np.ndarray, int]:
+def split_charts(uv: np.ndarray, chart: np.ndarray, n: int, limit: int,
+                 aligned: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, int]:
     """Split the charts whose box exceeds ``limit - 1`` texels into pieces that fit a
     page at the same density (:func:`_split_pieces`). Returns (new chart label of each
     face, (C',) parent chart of each chart, number of charts split). The first piece
-    keeps its chart's index, the other pieces are appended."""
+    keeps its chart's index, the other pieces are appended. aligned: (n,) bool, charts
+    whose box starts on a whole texel (``floor`` of its corner, make_charts)."""
     cmin, cmax = _boxes(uv, chart, n)
+    if aligned is not None:
+        cmin = np.where(aligned[:, None], np.floor(cmin), cmin)
     over = np.nonzero((cmax - cmin).max(axis=1) > limit - 1)[0]
     parent = list(range(n))
     if not over.size:
@@ -512,7 +515,7 @@ def make_charts(scene: Scene, opts: LayoutOptions) -> Charts:
 
     # charts larger than a page: split into pieces at the same density
     nfront = nchart
-    chart, parent, nsplit = split_charts(uv, chart, nchart, limit)
+    chart, parent, nsplit = split_charts(uv, chart, nchart, limit, aligned)
     nchart = parent.size
     chart_density = chart_density[parent]
     aligned = aligned[parent]
@@ -542,6 +545,12 @@ def make_charts(scene: Scene, opts: LayoutOptions) -> Charts:
         zero_c = np.ones(bc.size, bool)
         np.logical_and.at(same_c, binv, same_f)
         np.logical_and.at(zero_c, binv, zero_f)
+        # a split chart's negative side shares its positive side's texels in every piece
+        # or in none: its pieces' coordinates (mirrored or not) and rings stay in one frame
+        pc, pinv = np.unique(parent[bc], return_inverse=True)
+        same_p = np.ones(pc.size, bool)
+        np.logical_and.at(same_p, pinv.reshape(-1), same_c)
+        same_c = same_p[pinv.reshape(-1)]
         tri = np.concatenate([tri, bt])
         # reversed corners; mirrored u keeps a new chart's orientation, a shared chart
         # keeps the front's own coordinates
@@ -600,7 +609,7 @@ def make_charts(scene: Scene, opts: LayoutOptions) -> Charts:
         for c in np.nonzero(over)[0][:20]:
             warnings.append(
                 f"chart {c} of {scene.meshes[scene.mesh[tri[first_face[c]]]].name!r} needs "
-                f"{big[c]:.0f} texels > page {limit}: density capped from "
+                f"{big[c]:.1f} texels > page {limit - 1}: density capped from "
                 f"{chart_density[c]:.1f} to {chart_density[c] * scale[c]:.1f} texels/m")
         if over.sum() > 20:
             warnings.append(f"... and {int(over.sum()) - 20} more charts capped")
@@ -642,14 +651,9 @@ def _chart_keys(scene: Scene, charts: Charts, cw: np.ndarray, ch: np.ndarray,
                     local=local[sel], ext=charts.ext, density=charts.density,
                     textured=charts.textured)
     local = charts.local
-    rev = np.where(charts.side[:, None].astype(bool), np.array([0, 2, 1]), np.array([0, 1, 2]))
-    rows = charts.tri[:, None]
-    ep = scene.e_pos[rows, rev]
-    en = scene.e_neg[rows, rev]
-    front = np.where(charts.side[:, None, None].astype(bool), en, ep)
-    backe = np.where(charts.side[:, None, None].astype(bool), ep, en)
-    uv0 = scene.uv0[rows, rev]
-    uv0 = uv0 - np.floor(uv0.min(axis=1, keepdims=True))
+    # the bake's own inputs (TEXCOORD_0 shifted by the periods its wrap modes allow: an
+    # odd shift under MIRRORED_REPEAT, or any under CLAMP_TO_EDGE, changes the lookup)
+    front, backe, uv0, _ = _corner_inputs(scene, charts.tri, charts.side)
     rec = np.concatenate([local.reshape(-1, 6).astype(np.float32).view(np.uint32),
                           front.reshape(-1, 9).view(np.uint32),
                           backe.reshape(-1, 9).view(np.uint32),
@@ -695,6 +699,13 @@ def pack_charts(scene: Scene, charts: Charts, opts: LayoutOptions,
     aligned = np.zeros(n, bool) if charts.aligned is None else charts.aligned.copy()
     aligned &= ~constant & (scale == 1.0)
     rep = _chart_keys(scene, charts, cw, ch, local) if dedupe else np.arange(n)
+    if charts.ring_chart is not None and charts.ring_chart.size:
+        # a split piece's border texels hold its neighbours' values (its ring): it is
+        # never the copy of another chart, nor another chart's original
+        ringed = np.zeros(n, bool)
+        ringed[charts.ring_chart] = True
+        keep = ringed | ringed[rep]
+        rep[keep] = np.arange(n)[keep]
     if charts.share is not None:
         shared = charts.share >= 0
         rep[shared] = rep[charts.share[shared]]

@@ -228,3 +228,73 @@ def test_alignment_rules():
     lab, _, _ = aligned_groups(pos, uv, inv.reshape(-1, 3), (TEX, TEX), (REPEAT, REPEAT),
                                10.0, 1.0)
     assert lab.tolist() == [0, 0, 1, 1]
+
+
+def test_aligned_chart_just_over_the_page_is_split_not_capped(tmp_path):
+    """An aligned chart's box starts on a whole texel: the split decision counts that
+    texel (a chart 1.25 texels short of the limit but starting at half a texel used to
+    be capped instead of split)."""
+    from gpubake.pack import max_content_size
+
+    limit = max_content_size(256, 4, 8)
+    w = limit - 1.25
+    pos, tri = quad_grid(4, 2, (1.0, 0.5))
+    uv0 = np.stack([(0.5 + pos[:, 0] * w) / TEX, (0.5 + pos[:, 1] * w) / TEX], -1)
+    spec = SceneSpec(meshes=[MeshSpec(pos, tri, np.full((len(pos), 3), 100.0), uv0=uv0,
+                                      material=0, name="p")],
+                     materials=[MaterialSpec("m", kd=0.7, texture=0, double_sided=False)],
+                     textures=[TextureSpec(checker(), fmt="exr")])
+    scene = load_gltf(write_scene(tmp_path / "p.glb", spec))
+    ch = L.make_charts(scene, L.LayoutOptions(atlas_size=256, texel_size=0.05))
+    assert ch.capped == 0 and ch.split == 1 and ch.aligned.all(), ch.warnings
+
+
+def test_far_uv_offsets_do_not_merge_seams():
+    """Two triangles of a quad whose texture coordinates jump by 5 pixels along their
+    shared edge: not joined, 1e4 periods from the origin as at it (the tolerance follows
+    the coordinates' float32 precision, after centring them by whole periods)."""
+    pos = np.array([[[0, 0, 0], [1, 0, 0], [1, 1, 0]], [[0, 0, 0], [1, 1, 0], [0, 1, 0]]],
+                   np.float64)
+    _, inv = weld(pos.reshape(-1, 3))
+    big = 1024  # 1e4 periods of a 1024-pixel texture: ~1e7 pixels from the origin
+    for base in (0.0, 1e4):
+        uv = pos[..., :2] * 0.25 + base
+        uv[1] += 5.0 / big  # the second triangle 5 pixels off
+        uv = uv.astype(np.float32).astype(np.float64)
+        lab, _, _ = aligned_groups(pos, uv, inv.reshape(-1, 3), (big, big), (REPEAT, REPEAT),
+                                   10.0, 1.0)
+        assert lab.tolist() == [0, 1], base
+        uv = (pos[..., :2] * 0.25 + base).astype(np.float32).astype(np.float64)
+        lab, _, _ = aligned_groups(pos, uv, inv.reshape(-1, 3), (big, big), (REPEAT, REPEAT),
+                                   10.0, 1.0)
+        assert lab.tolist() == [0, 0], base  # no seam: one group, far out too
+
+
+def test_gently_curved_strip_is_not_one_plane():
+    """An 84-degree arc of 1 cm segments, 0.06 degrees between neighbours (each pair
+    passes the edge test), with a planar projection along its first face's normal as
+    TEXCOORD_0 (one affine map of that plane: the least-squares fit alone passes): not one
+    group (its density would fall to ~27 px/m at the far end, below the 100 asked for);
+    no group spans more than the 0.5 degrees every face keeps of its first face's
+    normal."""
+    n = 1400
+    dth = np.radians(0.06)
+    th = np.arange(n + 1) * dth
+    radius = 0.01 / dth
+    x, z = radius * np.sin(th), radius * (1 - np.cos(th))
+    bot = np.stack([x, np.zeros_like(x), z], 1)
+    top = np.stack([x, np.ones_like(x), z], 1)
+    m = n + 1
+    i = np.arange(n)
+    tri = np.concatenate([np.stack([i, i + 1, i + 1 + m], 1), np.stack([i, i + 1 + m, i + m], 1)])
+    pos = np.concatenate([bot, top])[tri]
+    # projected onto the first face's plane (its edge and the in-plane normal to it)
+    e1, e2 = pos[0, 1] - pos[0, 0], pos[0, 2] - pos[0, 0]
+    nrm = np.cross(e1, e2)
+    a1 = e1 / np.linalg.norm(e1)
+    a2 = np.cross(nrm / np.linalg.norm(nrm), a1)
+    rel = pos - pos[0, 0]
+    uv = np.stack([rel @ a1, rel @ a2], -1) + 0.1
+    lab, _, _ = aligned_groups(pos, uv, tri, (256, 256), (REPEAT, REPEAT), 100.0, 1.0)
+    sizes = np.bincount(lab[lab >= 0]) if (lab >= 0).any() else np.zeros(1, int)
+    assert sizes.max() <= 2 * (int(0.5 / 0.06) + 2), sizes.max()

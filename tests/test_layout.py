@@ -208,3 +208,27 @@ def test_a_hung_unwrap_falls_back_after_one_timeout():
     assert all(r[0].shape == (2, 3, 2) for r in res)
     assert warnings == ["xatlas crashed or timed out on job19; box projection used"]
     assert time.perf_counter() - t < 8.0  # a hang guard: 2 time-outs and the spawns
+
+
+@pytest.mark.parametrize("wrap,shared", [(10497, True), (33648, False), (33071, False)])
+def test_dedupe_keeps_charts_whose_texture_lookups_differ(tmp_path, wrap, shared):
+    """Two identical quads (same illuminance, same chart shape) whose TEXCOORD_0 differ by
+    one whole period: the same texels under REPEAT (deduplicated), a mirrored texture
+    under MIRRORED_REPEAT and a clamped one under CLAMP_TO_EDGE (both baked)."""
+    from gpubake.exchange.gltf import load_gltf
+    from gpubake.synth import MaterialSpec, MeshSpec, SceneSpec, TextureSpec, write_scene
+
+    pos = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], np.float64)
+    idx = np.array([[0, 1, 2], [0, 2, 3]])
+    uv = pos[:, :2] * 0.5 + 0.25  # dyadic: exact in float32 one period further too
+    meshes = [MeshSpec(pos + [3.0 * k, 0, 0], idx, np.full((4, 3), 100.0), uv0=uv + [k, 0.0],
+                       uv1=pos[:, :2], material=0, name=f"q{k}") for k in (0, 1)]
+    tex = np.random.default_rng(3).random((8, 8, 3)).astype(np.float32)
+    spec = SceneSpec(meshes=meshes,
+                     materials=[MaterialSpec("m", kd=0.7, texture=0, double_sided=False)],
+                     textures=[TextureSpec(tex, fmt="exr", wrap_s=wrap, wrap_t=wrap)])
+    scene = load_gltf(write_scene(tmp_path / "q.glb", spec))
+    opts = L.LayoutOptions(texture_align=False, texel_size=0.05)
+    lay = L.make_layout(scene, opts)
+    assert lay.chart_rect.shape[0] == 2
+    assert (lay.chart_rep[1] == 0) == shared, lay.chart_rep

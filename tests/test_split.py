@@ -172,7 +172,7 @@ def test_single_triangle_larger_than_a_page_is_still_capped(tmp_path):
     limit = max_content_size(128, lay.padding, 8)
     assert (lay.chart_rect[:, 2:] <= limit).all()
     capped = [w for w in lay.warnings if "density capped" in w]
-    assert capped and all(f"texels > page {limit}" in w for w in capped), lay.warnings
+    assert capped and all(f"texels > page {limit - 1}" in w for w in capped), lay.warnings
     assert (lay.chart_density < DENSITY).all()
 
 
@@ -185,3 +185,43 @@ def test_demo_room_has_no_capped_chart(room_path):
     assert not any("capped" in w for w in lay.warnings), lay.warnings
     assert [w for w in lay.warnings if "split into" in w], lay.warnings
     assert (lay.chart_rect[:, 2:] <= max_content_size(2048, lay.padding, 8)).all()
+
+
+@pytest.mark.parametrize("align", [True, False])
+def test_split_two_sided_chart_keeps_one_frame_per_side(tmp_path, align):
+    """A two-sided floor split into pieces whose sides are equal on part of it only: the
+    negative side shares the positive side's texels in every piece or in none (here
+    none), so its pieces stay in one (mirrored) frame; every ring face comes from a
+    sibling piece of the same side and lies where the piece's own faces are (within a
+    face of them), and the rings mirror the positive side's."""
+    pos, tri = quad_grid(40, 20, SIZE)
+    x, y = pos[:, 0], pos[:, 1]
+    ep = (200.0 + 40.0 * x + 25.0 * y)[:, None] * np.array([1.0, 0.9, 0.8])
+    en = np.where((x <= 1.0)[:, None], ep, 0.3 * ep)  # equal sides on one part only
+    uv0 = pos[:, :2] / REPEAT_M + 0.3 / TEX_PX - np.array([8.0, 0.0])
+    spec = SceneSpec(
+        meshes=[MeshSpec(pos, tri, ep, e_neg=en, uv0=uv0, uv1=pos[:, :2] / 2.0 + 0.0137,
+                         material=0, name="floor")],
+        materials=[MaterialSpec("tiles", kd=0.7, ktd=0.2, texture=0, double_sided=True)],
+        textures=[TextureSpec(np.full((TEX_PX, TEX_PX, 3), 0.5, np.float32), fmt="exr")])
+    scene = load_gltf(write_scene(tmp_path / "floor2.glb", spec))
+    opts = L.LayoutOptions(atlas_size=ATLAS, texel_size=0.05, texture_align=align)
+    ch = L.make_charts(scene, opts)
+    side = np.zeros(ch.count, int)
+    side[ch.chart] = ch.side
+    assert (side == 1).sum() == (side == 0).sum() > 2  # split, both sides
+    assert (ch.share[side == 1] == -1).all()  # no back piece shares: none is half-mirrored
+    rings = {}
+    for c in range(ch.count):
+        rf = ch.ring_face[ch.ring_chart == c]
+        assert (ch.side[rf] == side[c]).all() and (ch.chart[rf] != c).all()
+        own = scene.positions[ch.tri[ch.chart == c]][..., 0]
+        rx = scene.positions[ch.tri[rf]][..., 0]
+        assert rx.min() >= own.min() - 0.06 and rx.max() <= own.max() + 0.06, c
+        rings[c] = (side[c], round(float(own.min()), 6), len(rf))
+    front = sorted((v[1], v[2]) for v in rings.values() if v[0] == 0)
+    back = sorted((v[1], v[2]) for v in rings.values() if v[0] == 1)
+    # the same pieces, rings of (nearly) the same faces: a mirrored box may round a
+    # boundary face the other way
+    assert [f[0] for f in front] == [b[0] for b in back]
+    assert all(abs(f[1] - b[1]) <= max(2, 0.05 * f[1]) for f, b in zip(front, back))
