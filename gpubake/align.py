@@ -41,7 +41,7 @@ from __future__ import annotations
 import numpy as np
 
 from .graph import components
-from .stages import CLAMP_TO_EDGE, MIRRORED_REPEAT
+from .stages import WRAP_PERIOD
 
 #: joined faces' unit normals have a dot product of at least this (~0.08 degrees)
 NORMAL_COS = 1.0 - 1e-6
@@ -57,10 +57,8 @@ MAX_PX = 1e5
 
 def wrap_period(mode: int, n: int) -> float:
     """Texture pixels by which a coordinate may shift without changing the lookup
-    (inf: none)."""
-    if mode == CLAMP_TO_EDGE:
-        return np.inf
-    return 2.0 * n if mode == MIRRORED_REPEAT else float(n)
+    (inf: none): :data:`gpubake.stages.WRAP_PERIOD` times the texture's size ``n``."""
+    return WRAP_PERIOD[mode] * n
 
 
 def _shift(d: np.ndarray, period: np.ndarray) -> np.ndarray:

@@ -30,7 +30,7 @@ import contextlib
 import multiprocessing as mp
 import os
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -776,17 +776,23 @@ def make_layout(scene: Scene, opts: LayoutOptions) -> Layout:
 def uv0_offset(uv0: np.ndarray, wrap_s: np.ndarray, wrap_t: np.ndarray) -> np.ndarray:
     """Whole-period shift per face keeping the texture lookup unchanged.
 
-    uv0: (F, 3, 2) float64; wrap_s/t: (F,) GL wrap enums. REPEAT shifts by
-    floor(min), MIRRORED_REPEAT by an even integer, CLAMP_TO_EDGE not at all.
+    uv0: (F, 3, 2) float64; wrap_s/t: (F,) GL wrap enums. The shift is the whole
+    number of :data:`~gpubake.stages.WRAP_PERIOD` below the face's lowest coordinate:
+    floor(min) under REPEAT, an even integer under MIRRORED_REPEAT, none under
+    CLAMP_TO_EDGE.
     Returns (F, 1, 2) float64 offsets to subtract.
     """
-    from .stages import MIRRORED_REPEAT, REPEAT
+    from .stages import WRAP_PERIOD
 
     lo = np.floor(uv0.min(axis=1))  # (F, 2)
     off = np.zeros_like(lo)
     for k, wrap in enumerate((wrap_s, wrap_t)):
-        off[:, k] = np.where(wrap == REPEAT, lo[:, k],
-                             np.where(wrap == MIRRORED_REPEAT, 2 * np.floor(lo[:, k] / 2), 0))
+        per = np.zeros(lo.shape[0])  # 0: no shift (CLAMP_TO_EDGE, untextured faces)
+        for mode, p in WRAP_PERIOD.items():
+            if np.isfinite(p):
+                per[wrap == mode] = p
+        off[:, k] = np.where(per > 0, per * np.floor(lo[:, k] / np.where(per > 0, per, 1.0)),
+                             0.0)
     return off[:, None, :]
 
 
@@ -852,8 +858,8 @@ def page_inputs(scene: Scene, layout: Layout, page: int) -> PageInputs:
     rs = page_ring(layout, page)
     if rs.stop > rs.start:
         ring = ring_data(scene, layout, rs)
-        faces = FaceData(*(np.concatenate([getattr(faces, k), getattr(ring, k)])
-                           for k in ("xy", "e_front", "e_back", "uv0", "material")))
+        faces = FaceData(*(np.concatenate([getattr(faces, f.name), getattr(ring, f.name)])
+                           for f in fields(FaceData)))
         owners = layout.ring_owner[rs]
     else:
         owners = np.zeros(0, np.int32)

@@ -406,15 +406,20 @@ def _store(spill: str, budget: Budget, folder: Path, scene, layout, bake_page) -
     return PageStore(budget, redraw=_redrawer(scene, layout, bake_page))
 
 
+def _draw_page(scene, layout, bake_page, p: int):
+    """Page ``p`` of ``layout`` drawn: (its PageInputs, the BakedPage with ring texels
+    owned by the piece they fill)."""
+    inp = page_inputs(scene, layout, p)
+    page = bake_page(p, tuple(int(v) for v in layout.page_sizes[p]), inp.faces, inp.first)
+    if inp.ring_owner.size:
+        page = BakedPage(page.index, page.luminance, page.covered, inp.owners(page.owner))
+    return inp, page
+
+
 def _redrawer(scene, layout, bake_page):
     """``redraw(p)``: page ``p`` of ``layout`` drawn again, as :func:`_bake_pages` drew it
     (--page-spill redraw: the page stores' source for pages beyond --page-memory)."""
-    def rebake(p: int) -> BakedPage:
-        inp = page_inputs(scene, layout, p)
-        page = bake_page(p, tuple(int(v) for v in layout.page_sizes[p]), inp.faces, inp.first)
-        return BakedPage(page.index, page.luminance, page.covered, inp.owners(page.owner))
-
-    return rebake
+    return lambda p: _draw_page(scene, layout, bake_page, p)[1]
 
 
 def _bake_pages(scene, layout, bake_page, store: PageStore, progress, check=None,
@@ -439,14 +444,10 @@ def _bake_pages(scene, layout, bake_page, store: PageStore, progress, check=None
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="gpubake-page") as worker:
         pending = None
         for p in range(layout.page_count):
-            inp = page_inputs(scene, layout, p)
-            size = tuple(int(v) for v in layout.page_sizes[p])
-            page = bake_page(p, size, inp.faces, inp.first)
-            if inp.ring_owner.size:  # ring texels belong to the piece they fill
-                page = BakedPage(page.index, page.luminance, page.covered,
-                                 inp.owners(page.owner))
+            inp, page = _draw_page(scene, layout, bake_page, p)
             if check is not None:
-                check.add(p, size, inp.faces, inp.first, page, inp.owners)
+                check.add(p, tuple(int(v) for v in layout.page_sizes[p]), inp.faces,
+                          inp.first, page, inp.owners)
             if pending is not None:
                 cover.append(pending.result())  # at most two pages in memory
             pending = worker.submit(finish, p, page)

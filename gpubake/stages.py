@@ -26,6 +26,10 @@ REPEAT = 10497
 CLAMP_TO_EDGE = 33071
 MIRRORED_REPEAT = 33648
 WRAP_MODES = {REPEAT: "repeat", CLAMP_TO_EDGE: "clamp", MIRRORED_REPEAT: "mirror"}
+#: texture periods (in texture coordinates) a coordinate may move by without changing
+#: the lookup: any whole number under REPEAT, an even one under MIRRORED_REPEAT, none
+#: (inf) under CLAMP_TO_EDGE
+WRAP_PERIOD = {REPEAT: 1.0, MIRRORED_REPEAT: 2.0, CLAMP_TO_EDGE: float("inf")}
 
 
 @dataclass(frozen=True)
