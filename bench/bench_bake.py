@@ -158,8 +158,11 @@ class Ceiling:
         prog = self._progs.get(feats)
         if prog is None:
             head = "#version 450 core\n" + "".join(f"#define {f}\n" for f in feats) + "#line 1\n"
+            from gpubake.gl.programs import expand_includes
+
+            frag = expand_includes((HERE / "ceiling.frag").read_text())  # texture.glsl
             prog = self.ctx.program(vertex_shader=head + (HERE / "ceiling.vert").read_text(),
-                                    fragment_shader=head + (HERE / "ceiling.frag").read_text())
+                                    fragment_shader=head + frag)
             self._progs[feats] = prog
         return prog
 

@@ -118,31 +118,7 @@ dvec3 bary_dp(dvec2 a, dvec2 b, dvec2 c, vec3 w) {
 }
 
 #ifdef TEXTURED
-// i mod n for any sign of i (GLSL's % is undefined for negative operands)
-int pmod(int i, int n) { return i >= 0 ? i % n : (n - 1) - ((-i - 1) % n); }
-
-int wrap_index(int i, int n, int mode) {
-    if (mode == 33071) return clamp(i, 0, n - 1);          // CLAMP_TO_EDGE
-    if (mode == 33648) {                                    // MIRRORED_REPEAT
-        int m = pmod(i, 2 * n);
-        return m < n ? m : 2 * n - 1 - m;
-    }
-    return pmod(i, n);                                      // REPEAT
-}
-
-vec3 sample_bilinear(dvec2 x) {
-    ivec2 size = textureSize(u_tex, 0);
-    dvec2 f0 = floor(x);
-    vec2 f = vec2(x - f0);
-    ivec2 i0 = ivec2(f0) + g_uvbase;
-    int xa = wrap_index(i0.x, size.x, u_wrap.x), xb = wrap_index(i0.x + 1, size.x, u_wrap.x);
-    int ya = wrap_index(i0.y, size.y, u_wrap.y), yb = wrap_index(i0.y + 1, size.y, u_wrap.y);
-    vec3 t00 = texelFetch(u_tex, ivec2(xa, ya), 0).rgb;
-    vec3 t10 = texelFetch(u_tex, ivec2(xb, ya), 0).rgb;
-    vec3 t01 = texelFetch(u_tex, ivec2(xa, yb), 0).rgb;
-    vec3 t11 = texelFetch(u_tex, ivec2(xb, yb), 0).rgb;
-    return mix(mix(t00, t10, f.x), mix(t01, t11, f.x), f.y);
-}
+#include "texture.glsl"
 #endif
 
 void main() {

@@ -189,6 +189,47 @@ def test_textured_tiled_uv(gl_session, wrap):
     _assert_close(*_compare(gl_session, faces, mats, [tex], (128, 128)))
 
 
+@pytest.mark.parametrize("wrap", [REPEAT, CLAMP_TO_EDGE, MIRRORED_REPEAT])
+def test_textured_far_uv_no_int_overflow(gl_session, wrap):
+    """Texture coordinates ~1e6 periods out (not recentred, as GLBaker may be called
+    directly): 1e6 x 4096 pixels is past int32; the base moved by whole periods (or
+    clipped under CLAMP) keeps every index right."""
+    rng = np.random.default_rng(13)
+    xy = random_triangles(rng, 300, 64, 64, kinds=("normal", "large"))
+    rot = rng.normal(size=(300, 2, 2)) * 0.01
+    raw = np.einsum("fij,fkj->fki", rot, xy.astype(np.float64))
+    # whole periods far out on both sides (even ones, so MIRRORED_REPEAT keeps its lookups)
+    raw = raw + 2.0 * rng.integers(-600_000, 600_000, (300, 1, 2))
+    tex = Texture("t", smooth_texture(rng, 4096, 3), wrap, wrap)
+    faces = _faces(xy, rng)
+    faces = FaceData(faces.xy, faces.e_front, faces.e_back, raw, faces.material)
+    mats = [Material("m", kd=0.7, texture=0)]
+    _assert_close(*_compare(gl_session, faces, mats, [tex], (64, 64)))
+
+
+def test_texture_pixel_coords_bases_are_reduced():
+    """The per-face base: in [0, n) under REPEAT, [0, 2n) under MIRRORED_REPEAT, clipped
+    under CLAMP_TO_EDGE; the local part is the same whatever the mode."""
+    from gpubake.gl.bake import texture_pixel_coords
+
+    rng = np.random.default_rng(2)
+    uv = rng.uniform(-1e5, 1e5, (50, 1, 2)) + rng.uniform(0, 0.3, (50, 3, 2))
+    size = (37, 16)
+    loc_r, base_r = texture_pixel_coords(uv, size, (REPEAT, MIRRORED_REPEAT))
+    assert (base_r[:, 0] >= 0).all() and (base_r[:, 0] < 37).all()
+    assert (base_r[:, 1] >= 0).all() and (base_r[:, 1] < 32).all()
+    x = uv * np.asarray(size, np.float64) - 0.5
+    full = np.floor(x.min(axis=1))
+    assert (np.mod(full[:, 0] - base_r[:, 0], 37) == 0).all()
+    assert (np.mod(full[:, 1] - base_r[:, 1], 32) == 0).all()
+    loc_c, base_c = texture_pixel_coords(uv, size, (CLAMP_TO_EDGE, CLAMP_TO_EDGE))
+    np.testing.assert_array_equal(loc_c, loc_r)
+    span = np.ceil(loc_c.max(axis=1))
+    assert (base_c >= -(span + 2)).all() and (base_c <= np.asarray(size) + 1).all()
+    inside = (full >= -(span + 2)) & (full <= np.asarray(size) + 1)
+    np.testing.assert_array_equal(base_c[inside], full[inside])
+
+
 def test_illuminance_range_1e_6_to_1e9(gl_session):
     rng = np.random.default_rng(11)
     xy = random_triangles(rng, 1000, 128, 128)

@@ -15,25 +15,49 @@ from collections.abc import Sequence
 import moderngl
 import numpy as np
 
-from ..stages import BakedPage, FaceData, Material, Texture, draw_groups
+from ..stages import (
+    CLAMP_TO_EDGE,
+    REPEAT,
+    WRAP_PERIOD,
+    BakedPage,
+    FaceData,
+    Material,
+    Texture,
+    draw_groups,
+)
 from .session import GLSession, GLSessionReleasedError, as_session
 
 
-def texture_pixel_coords(uv0: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray,
-                                                                       np.ndarray]:
+def texture_pixel_coords(uv0: np.ndarray, size: tuple[int, int],
+                         wrap: tuple[int, int] = (REPEAT, REPEAT)
+                         ) -> tuple[np.ndarray, np.ndarray]:
     """Split texture coordinates into local pixel coordinates and an integer base.
 
-    uv0: (F, 3, 2) float64; size: (width, height). The continuous pixel
-    coordinate of bilinear filtering, ``x = u W - 0.5`` (``y = v H - 0.5``), is
-    computed in float64, and each face's whole-pixel floor of its minimum is
-    moved into an int32 base:
-    tiled coordinates of 1e4 periods keep full precision (the local part is
-    uploaded as double, interpolated with double barycentrics).
+    uv0: (F, 3, 2) float64; size: (width, height); wrap: the (s, t) GL wrap modes. The
+    continuous pixel coordinate of bilinear filtering, ``x = u W - 0.5`` (``y = v H -
+    0.5``), is computed in float64, and each face's whole-pixel floor of its minimum is
+    moved into an int32 base: tiled coordinates of 1e4 periods keep full precision (the
+    local part is uploaded as double, interpolated with double barycentrics).
+
+    The base is then moved by whole wrap periods, which changes no lookup: into
+    ``[0, n)`` under REPEAT, ``[0, 2n)`` under MIRRORED_REPEAT (n the texture's size
+    along the axis); under CLAMP_TO_EDGE it is clipped to ``[-(span + 2), n + 1]`` (span:
+    the face's extent in pixels), beyond which every index of the face clamps to the
+    same edge texel. So the shader's indices are small and non-negative
+    (``shaders/texture.glsl``) and any finite coordinate fits in int32.
     Returns (local (F, 3, 2) float64, base (F, 2) int32).
     """
     x = np.asarray(uv0, np.float64) * np.asarray(size, np.float64) - 0.5
     base = np.floor(x.min(axis=1))
-    return x - base[:, None, :], base.astype(np.int32)
+    local = x - base[:, None, :]
+    for a in (0, 1):
+        n = float(size[a])
+        if wrap[a] == CLAMP_TO_EDGE:
+            span = np.ceil(local[:, :, a].max(axis=1))
+            base[:, a] = np.clip(base[:, a], np.maximum(-(span + 2), -2.0 ** 30), n + 1)
+        else:
+            base[:, a] = np.mod(base[:, a], n * WRAP_PERIOD[wrap[a]])
+    return local, base.astype(np.int32)
 
 
 _DTYPES = {"f": np.float32, "f8": np.float64, "i": np.int32}
@@ -178,8 +202,9 @@ class GLBaker:
                 names.append("in_en")
                 fmt.append("3f")
             if "TEXTURED" in defs:
-                local, base = texture_pixel_coords(faces.uv0[lo:hi],
-                                                   self.textures[mat.texture].size)
+                tex = self.textures[mat.texture]
+                local, base = texture_pixel_coords(faces.uv0[lo:hi], tex.size,
+                                                   (tex.wrap_s, tex.wrap_t))
                 cols.append(local)
                 cols.append(np.repeat(base[:, None, :], 3, axis=1))
                 names += ["in_uv", "in_uvbase"]

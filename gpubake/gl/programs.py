@@ -15,7 +15,11 @@ _INCLUDE = re.compile(r'^\s*#include\s+"([^"]+)"\s*$', re.M)
 
 def shader_source(name: str) -> str:
     """Text of shaders/NAME with ``#include "file"`` lines expanded."""
-    text = resources.files("gpubake.shaders").joinpath(name).read_text()
+    return expand_includes(resources.files("gpubake.shaders").joinpath(name).read_text())
+
+
+def expand_includes(text: str) -> str:
+    """``text`` with each ``#include "file"`` line replaced by shaders/file (expanded)."""
     return _INCLUDE.sub(lambda m: shader_source(m.group(1)), text)
 
 
