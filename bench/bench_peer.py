@@ -304,6 +304,7 @@ def gpubake_pages(scene, layout, repeat: int) -> tuple[list, list, list[dict], s
     from gpubake import post
     from gpubake.gl.session import shared_session
     from gpubake.layout import page_inputs
+    from gpubake.pagestore import page_rgba
     from gpubake.pipeline import BakeOptions, make_baker
 
     runs = []
@@ -323,8 +324,12 @@ def gpubake_pages(scene, layout, repeat: int) -> tuple[list, list, list[dict], s
             t_bake += time.perf_counter() - t
             t = time.perf_counter()
             cov = page.owner >= 0
-            # as pipeline._pass_write fills a page (charts never mix: no chart map)
-            filled.append(post.fill_gutter(page.luminance, cov))
+            # as pipeline._pass_write fills a page: the page store's RGBA array (GLBaker's
+            # read-back buffer, owner bits in alpha) in place, RGB pushed-pulled (charts
+            # never mix: no chart map)
+            arr = page_rgba(page)
+            post.fill_gutter(arr, cov, inplace=True, channels=3)
+            filled.append(arr[:, :, :3])
             covered.append(cov)
             t_fill += time.perf_counter() - t
         runs.append({"init": t_init, "bake": t_bake, "fill": t_fill,

@@ -49,10 +49,13 @@ class Colourer:
                                    output="float" if opts.fc_contours else "round")
 
     def __call__(self, lum: np.ndarray, covered: np.ndarray) -> np.ndarray:
+        """lum: (H, W, 3) float L, or (H, W, 4) whose first three channels are L (a
+        page store's RGBA array: the GL backend uploads it as it is)."""
         from . import colour, falsecolor, post
 
+        rgba, lum = lum, lum[:, :, :3]
         if self.gl is not None:
-            disp = self.gl.apply(lum)
+            disp = self.gl.apply(rgba)
             if disp.dtype == np.uint8:
                 return disp  # dithered / rounded in the shader
         elif self.table is None:

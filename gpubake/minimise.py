@@ -169,7 +169,7 @@ def verify(full: Layout, final: Layout, charts: Charts,
         if not m_f.any():
             continue
         d_f = display(sub_f)
-        d_n = display(fill_gutter(np.ascontiguousarray(sub_n, np.float32), m_n)
+        d_n = display(fill_gutter(np.array(sub_n, np.float32), m_n, inplace=True)
                       if m_n.any() else sub_n)
         jj, ii = np.nonzero(m_f)
         if final.chart_constant[c]:

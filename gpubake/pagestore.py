@@ -51,7 +51,7 @@ class PageStore:
         self.redrawn = 0  # draws made again for ``get``
 
     def put(self, p: int, page: BakedPage) -> None:
-        arr = _rgba(page)
+        arr = page_rgba(page)
         if arr.nbytes <= self.budget.left:
             self.budget.left -= arr.nbytes
             self._mem[p] = arr
@@ -65,14 +65,21 @@ class PageStore:
     def get(self, p: int) -> tuple[np.ndarray, np.ndarray]:
         """(L (H, W, 3) float32, owner (H, W) int32): views of the kept array, of the
         spilled one, or of a new draw of the page."""
+        arr = self.get_rgba(p)
+        return arr[:, :, :3], arr[:, :, 3].view(np.int32)
+
+    def get_rgba(self, p: int) -> np.ndarray:
+        """The page's (H, W, 4) float32 array itself (L, owner bits in alpha): the kept
+        one (the caller may write to it only once it is done with the store's copy, as
+        the write pass is after ``drop``), the spilled one read back, or a new draw."""
         arr = self._mem.get(p)
         if arr is None:
             if self.folder is not None:
                 arr = np.load(self.folder / f"{p}.npy")
             else:
-                arr = _rgba(self.redraw(p))
+                arr = page_rgba(self.redraw(p))
                 self.redrawn += 1
-        return arr[:, :, :3], arr[:, :, 3].view(np.int32)
+        return arr
 
     def drop(self, p: int) -> None:
         """Forget page ``p`` (its memory goes back to the budget)."""
@@ -89,7 +96,7 @@ class PageStore:
             shutil.rmtree(self.folder, ignore_errors=True)
 
 
-def _rgba(page: BakedPage) -> np.ndarray:
+def page_rgba(page: BakedPage) -> np.ndarray:
     """The page as one (H, W, 4) float32 array, L and the owner's bits; the GL baker's
     RGBA read-back buffer itself when L is its RGB view (its alpha is free)."""
     lum = page.luminance
@@ -106,4 +113,4 @@ def _rgba(page: BakedPage) -> np.ndarray:
     return arr
 
 
-__all__ = ["Budget", "PageStore"]
+__all__ = ["Budget", "PageStore", "page_rgba"]

@@ -316,19 +316,22 @@ def _pass_write(layout, store: PageStore, colourer, stage: Path, opts: BakeOptio
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="gpubake-write") as writer:
         writes = []
         for p in range(npages):
-            lum, owner = store.get(p)
-            store.drop(p)  # memory back as the pages are written
-            covered = owner >= 0
+            page = store.get_rgba(p)  # (H, W, 4): L and the owner's bits
+            store.drop(p)  # memory back as the pages are written; the array is ours now
+            covered = page[:, :, 3].view(np.int32) >= 0
             tp = time.perf_counter()
-            filled = post.fill_gutter(lum, covered)  # charts never mix: no chart map needed
+            # filled in place (ring texels copy whole texels, push-pull fills RGB); charts
+            # never mix: no chart map needed
+            post.fill_gutter(page, covered, inplace=True, channels=3)
             t_pack += time.perf_counter() - tp
-            img = colourer(filled, covered)
+            img = colourer(page, covered)  # RGB of the RGBA page (no 3-of-4 copy on GL)
             name = f"atlas_{p:03d}.png"
             writes.append(writer.submit(write_image, str(stage / name), img, opts.png))
             files.append(name)
             if opts.hdr:
                 hname = f"atlas_{p:03d}.exr"
-                rgba = np.concatenate([filled, covered[:, :, None].astype(np.float32)], axis=2)
+                rgba = page
+                rgba[:, :, 3] = covered  # alpha = coverage (the owner bits are not needed)
                 # lux with --fc-quantity illuminance: no whiteLuminance (cd/m2)
                 lum = opts.fc_quantity != "illuminance"
                 header = exr_luminance_header(CHROMATICITIES[opts.primaries],

@@ -91,6 +91,8 @@ def fill_gutter(
     *,
     rings: int = 16,
     return_chart: bool = False,
+    inplace: bool = False,
+    channels: int | None = None,
 ):
     """Fill every uncovered texel of ``img``; covered texels are returned unchanged.
 
@@ -107,8 +109,15 @@ def fill_gutter(
     return_chart: also return an (H, W) int32 map of the chart each texel's
               value comes from (``chart_id`` of the source texel, 0 for every
               chart when ``chart_id`` is None; -1 for push-pull texels).
+    inplace:  fill ``img`` itself (a C-contiguous, writable float32 (H, W, C)
+              array) instead of a copy, and return it.
+    channels: only the first ``channels`` channels are image values (push-pull
+              fills those); ring texels copy all C channels of their source, so
+              an RGBA page whose alpha holds other data is filled without
+              splitting it (the alpha of push-pull texels is left as it was).
 
-    Returns a new float32 array of the shape of ``img`` (and the chart map).
+    Returns a new float32 array of the shape of ``img`` (``img`` itself with
+    ``inplace``), and the chart map.
     See the module docstring for the exact guarantee.  Cost: one pass over the
     page for ring 1 and the push-pull base, then work proportional to the
     texels of the rings.
@@ -132,8 +141,16 @@ def fill_gutter(
         if covered.any() and int(chart_id[covered].min()) < 0:
             raise ValueError("chart_id must be >= 0 at every covered texel")
 
+    cv = cc if channels is None else int(channels)
+    if not 1 <= cv <= cc:
+        raise ValueError(f"channels must be in 1..{cc}, got {channels}")
     # every uncovered texel is overwritten below (a ring copy or push-pull)
-    out = img.astype(np.float32, copy=True)
+    if inplace:
+        if img.dtype != np.float32 or not img.flags.c_contiguous or not img.flags.writeable:
+            raise ValueError("inplace needs a C-contiguous, writable float32 image")
+        out = img
+    else:
+        out = img.astype(np.float32, copy=True)
     src_chart = None
     if return_chart:
         src_chart = np.full((hh, ww), -1, np.int32)
@@ -156,8 +173,13 @@ def fill_gutter(
     if far.any():
         # phase 2: push-pull for the rest (all zeros when nothing is covered)
         holes = np.flatnonzero(far)
-        flat[holes] = 0.0
-        flat[holes] = _push_pull(out, ~far, holes, _base_level(rings))
+        vals = out if cv == cc else out[:, :, :cv]
+        if cv == cc:
+            flat[holes] = 0.0
+            flat[holes] = _push_pull(vals, ~far, holes, _base_level(rings))
+        else:
+            flat[holes, :cv] = 0.0
+            flat[holes, :cv] = _push_pull(vals, ~far, holes, _base_level(rings))
 
     res = out[:, :, 0] if squeeze else out
     return (res, src_chart) if return_chart else res
@@ -281,8 +303,15 @@ def _push_pull(img: np.ndarray, known: np.ndarray, holes: np.ndarray, base: int 
     rows = wx0[None, :, None] * cur[:, x0] + wx1[None, :, None] * cur[:, x1]
     (y0, wy0), (y1, wy1) = _taps_scaled(np.arange(hh), b, cur.shape[0])
     hy, hx = np.divmod(holes, ww)
-    return (wy0[hy, None] * rows[y0[hy], hx] + wy1[hy, None] * rows[y1[hy], hx]).astype(
-        np.float32, copy=False)
+    # the two row taps of every hole gathered by flat index (np.take: ~3x faster than a
+    # two-array fancy index), then the same float32 products and sum
+    r2 = rows.reshape(-1, cc)
+    v0 = np.take(r2, y0[hy] * ww + hx, axis=0)
+    v1 = np.take(r2, y1[hy] * ww + hx, axis=0)
+    v0 *= wy0[hy, None]
+    v1 *= wy1[hy, None]
+    v0 += v1
+    return v0.astype(np.float32, copy=False)
 
 
 def _taps_scaled(j: np.ndarray, b: int, n_in: int):

@@ -286,6 +286,30 @@ def test_fill_deterministic():
         assert a.tobytes() == c.tobytes()  # uncovered input values are ignored
 
 
+def test_fill_inplace_rgba_same_bytes_as_a_copy():
+    """The write pass fills the page store's RGBA array in place (``channels=3``): RGB
+    byte-identical to filling a copy of RGB; ring texels carry their source's alpha;
+    push-pull leaves alpha alone; covered texels are untouched."""
+    for img, covered, _, _ in make_pages(2, 4, partial=True, seed=4):
+        img = img.astype(np.float32)
+        want = fill_gutter(img, covered)
+        alpha = np.random.default_rng(1).uniform(-5, 5, covered.shape).astype(np.float32)
+        rgba = np.concatenate([img, alpha[:, :, None]], axis=2)
+        out = fill_gutter(rgba, covered, inplace=True, channels=3)
+        assert out is rgba
+        assert rgba[:, :, :3].tobytes() == want.tobytes()
+        t, s, far = ring_sources(covered, 16)
+        np.testing.assert_array_equal(rgba[:, :, 3].ravel()[t], alpha.ravel()[s])
+        np.testing.assert_array_equal(rgba[:, :, 3][far | covered], alpha[far | covered])
+        same = img.copy()
+        assert fill_gutter(same, covered, inplace=True) is same
+        assert same.tobytes() == want.tobytes()
+    with pytest.raises(ValueError, match="C-contiguous"):
+        fill_gutter(rgba[:, :, :3], covered, inplace=True)
+    with pytest.raises(ValueError, match="channels"):
+        fill_gutter(rgba, covered, channels=5)
+
+
 # -- downsample_box -------------------------------------------------------------
 
 

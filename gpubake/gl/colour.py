@@ -59,7 +59,7 @@ class GLColour:
             self.lut.filter = (moderngl.NEAREST, moderngl.NEAREST)
         self.vao = ctx.vertex_array(self.prog, [])
         self.src = self.dst = self.fbo = None
-        self._size: tuple[int, int] | None = None
+        self._size: tuple[tuple[int, int], int] | None = None
         self._released = False
 
     @property
@@ -78,23 +78,27 @@ class GLColour:
         self.src = self.dst = self.fbo = None
         self._size = None
 
-    def _targets(self, size: tuple[int, int]) -> None:
-        if self._size != size:
+    def _targets(self, size: tuple[int, int], components: int) -> None:
+        if self._size != (size, components):
             self._release_targets()
-            self.src = self.ctx.texture(size, 3, dtype="f4")
+            self.src = self.ctx.texture(size, components, dtype="f4")
             self.src.filter = (moderngl.NEAREST, moderngl.NEAREST)
             self.dst = self.ctx.texture(size, 4, dtype="f4" if self.output == "float" else "f1")
             self.fbo = self.ctx.framebuffer([self.dst])
-            self._size = size
+            self._size = (size, components)
 
     def apply(self, lum: np.ndarray) -> np.ndarray:
         """(H, W, 3) float32 L -> (H, W, 3) display colour: float32 sRGB-encoded [0, 1]
-        (output "float") or uint8 (outputs "dither" and "round")."""
+        (output "float") or uint8 (outputs "dither" and "round"). An (H, W, 4) input is
+        uploaded as it is (RGBA32F; the shader reads RGB): a page store's array needs no
+        copy."""
         if self._released:
             raise GLSessionReleasedError("this GLColour was released")
         ctx = self.session.make_current()
         h, w = lum.shape[:2]
-        self._targets((w, h))
+        if lum.ndim != 3 or lum.shape[2] not in (3, 4):
+            raise ValueError(f"expected an (H, W, 3) or (H, W, 4) page, got {lum.shape}")
+        self._targets((w, h), int(lum.shape[2]))
         self._write_uniforms()
         self.src.write(np.ascontiguousarray(lum, np.float32))
         self.src.use(0)
