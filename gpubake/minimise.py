@@ -47,14 +47,84 @@ class Decision:
 
 
 DisplayFn = Callable[[np.ndarray], np.ndarray]  # (..., 3) L -> (..., 3) display, 0..255 float
+PageFn = Callable[[int], tuple[np.ndarray, np.ndarray]]  # p -> (L (H, W, 3), owner (H, W))
+#: chart c -> (L of its rectangle (h, w, 3) float32, (h, w) bool: the texels its faces own)
+TexelsFn = Callable[[int], tuple[np.ndarray, np.ndarray]]
 
 
-def _chart_texels(layout: Layout, lum: np.ndarray, owner: np.ndarray, c: int):
+def chart_texels(layout: Layout, lum: np.ndarray, owner: np.ndarray, c: int
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Chart ``c``'s rectangle of a page: (a view of L, the mask of the texels its faces
+    own)."""
     x, y, w, h = (int(v) for v in layout.chart_rect[c])
     sub_o = owner[y:y + h, x:x + w]
     mask = sub_o >= 0
     mask[mask] = layout.face_chart[sub_o[mask]] == c
     return lum[y:y + h, x:x + w], mask
+
+
+def candidates(layout: Layout, charts: Charts) -> np.ndarray:
+    """The charts :func:`decide` examines (untextured representatives), in page order."""
+    n = charts.count
+    cand = np.nonzero(~charts.textured & (layout.chart_rep == np.arange(n)))[0]
+    return cand[np.argsort(layout.chart_page[cand], kind="stable")]
+
+
+def page_texels(layout: Layout, pages: PageFn) -> TexelsFn:
+    """Charts' texels read from their pages, the last page read kept (callers go in page
+    order)."""
+    last: list = [None, None]
+
+    def texels(c: int):
+        p = int(layout.chart_page[c])
+        if last[0] != p:
+            last[0], last[1] = p, pages(p)
+        return chart_texels(layout, *last[1], c)
+
+    return texels
+
+
+class ChartStore:
+    """Minimisation's float texels between the passes: each candidate chart's rectangle of
+    L and its mask, copied out of its page as pass 1 bakes it, while the bake's shared
+    page budget lasts (:class:`gpubake.pagestore.Budget`); a chart not kept is read from
+    its page again (``pages``: the page store -- kept, spilled or drawn again).
+
+    ``put`` runs on the bake's worker thread (pages in order), ``texels`` after pass 1.
+    """
+
+    def __init__(self, budget, layout: Layout, charts: np.ndarray, pages: PageFn) -> None:
+        self.budget = budget
+        self.layout = layout
+        cp = layout.chart_page[charts]
+        self._by_page = {int(p): charts[cp == p] for p in np.unique(cp)}
+        self._mem: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._bytes = 0
+        self._read = page_texels(layout, pages)
+        self.kept = 0  # charts held in memory
+        self.not_kept = 0  # charts read from their page again when asked for
+
+    def put(self, p: int, lum: np.ndarray, owner: np.ndarray) -> None:
+        for c in self._by_page.get(p, ()):
+            sub, mask = chart_texels(self.layout, lum, owner, int(c))
+            nbytes = sub.shape[0] * sub.shape[1] * 13  # float32 RGB + bool
+            if nbytes <= self.budget.left:
+                self.budget.left -= nbytes
+                self._bytes += nbytes
+                self._mem[int(c)] = (np.array(sub, np.float32), mask)
+                self.kept += 1
+            else:
+                self.not_kept += 1
+
+    def texels(self, c: int) -> tuple[np.ndarray, np.ndarray]:
+        kept = self._mem.get(int(c))
+        return kept if kept is not None else self._read(int(c))
+
+    def close(self) -> None:
+        """Forget every chart (the memory goes back to the budget)."""
+        self._mem.clear()
+        self.budget.left += self._bytes
+        self._bytes = 0
 
 
 def _predict(d: np.ndarray, mask: np.ndarray, k: int) -> float:
@@ -93,79 +163,67 @@ def _bilinear(img: np.ndarray, fx: np.ndarray, fy: np.ndarray) -> np.ndarray:
             + ty * ((1 - tx) * img[y1, x0] + tx * img[y1, x1]))
 
 
-def decide(layout: Layout, charts: Charts, pages: Callable[[int], tuple[np.ndarray, np.ndarray]],
-           display: DisplayFn, opts: MinimiseOptions, smooth: bool = True) -> Decision:
-    """Choose per-chart density factors from the full-density pages.
+def decide(layout: Layout, charts: Charts, texels: TexelsFn, display: DisplayFn,
+           opts: MinimiseOptions, smooth: bool = True) -> Decision:
+    """Choose per-chart density factors from the full-density bake.
 
-    pages(p) -> (lum (H, W, 3) float32, owner (H, W) int32) of the full-density bake;
-    display(L) -> display values in 8-bit steps (floats, before dither).
+    texels(c) -> chart c's texels in the full-density bake (:data:`TexelsFn`; asked for
+    the :func:`candidates` in their order: :func:`page_texels` of the pages, or a
+    :class:`ChartStore`); display(L) -> display values in 8-bit steps (floats, before
+    dither).
     """
     n = charts.count
     scale = np.ones(n)
     constant = np.zeros(n, bool)
     predicted = np.zeros(n)
-    cand = np.nonzero(~charts.textured & (layout.chart_rep == np.arange(n)))[0]
-    for p in range(layout.page_count):
-        on = cand[layout.chart_page[cand] == p]
-        if on.size == 0:
+    for c in candidates(layout, charts):
+        sub, mask = texels(int(c))
+        if not mask.any():
+            constant[c] = True
             continue
-        lum, owner = pages(p)
-        for c in on:
-            sub, mask = _chart_texels(layout, lum, owner, int(c))
-            if not mask.any():
-                constant[c] = True
-                continue
-            d = display(sub)
-            vals = d[mask]
-            spread = float(np.abs(vals - vals.mean(axis=0)).max())
-            if spread <= opts.max_error:
-                constant[c] = True
-                predicted[c] = spread
-                continue
-            if not smooth:
-                continue
-            k = 2
-            while k <= opts.max_factor and min(mask.shape) >= 2 * k:
-                e = _predict(d, mask, k)
-                if e > opts.max_error:
-                    break
-                scale[c] = 1.0 / k
-                predicted[c] = e
-                k *= 2
+        d = display(sub)
+        vals = d[mask]
+        spread = float(np.abs(vals - vals.mean(axis=0)).max())
+        if spread <= opts.max_error:
+            constant[c] = True
+            predicted[c] = spread
+            continue
+        if not smooth:
+            continue
+        k = 2
+        while k <= opts.max_factor and min(mask.shape) >= 2 * k:
+            e = _predict(d, mask, k)
+            if e > opts.max_error:
+                break
+            scale[c] = 1.0 / k
+            predicted[c] = e
+            k *= 2
     # duplicates follow their representative
     scale = scale[layout.chart_rep]
     constant = constant[layout.chart_rep]
     return Decision(scale=scale, constant=constant, predicted=predicted[layout.chart_rep])
 
 
-def verify(full: Layout, final: Layout, charts: Charts,
-           full_pages: Callable[[int], tuple[np.ndarray, np.ndarray]],
-           final_pages: Callable[[int], tuple[np.ndarray, np.ndarray]],
-           display: DisplayFn) -> np.ndarray:
+def verify(full: Layout, final: Layout, charts: Charts, full_texels: TexelsFn,
+           final_pages: PageFn, display: DisplayFn) -> np.ndarray:
     """(C,) max error (8-bit steps) of every chart of ``final`` against ``full``: the final
     chart's display values, gutter-filled, looked up bilinearly at each full-density
-    texel centre of the chart (mapped through the chart's own scaling)."""
+    texel centre of the chart (mapped through the chart's own scaling).
+
+    full_texels(c): the chart's texels in the full bake (as :func:`decide` reads them);
+    final_pages(p): the final bake's pages."""
     from .post import fill_gutter
 
     n = charts.count
     err = np.zeros(n)
     changed = np.nonzero((final.chart_scale < 1) | final.chart_constant)[0]
     changed = changed[final.chart_rep[changed] == changed]
-    cache: dict[tuple[str, int], tuple[np.ndarray, np.ndarray]] = {}
-
-    def page(which: str, p: int):
-        key = (which, p)
-        if key not in cache:
-            if len(cache) > 4:
-                cache.clear()
-            cache[key] = (full_pages if which == "full" else final_pages)(p)
-        return cache[key]
-
+    # the final pages in order (each read once), the full texels in their page order
+    changed = changed[np.lexsort((full.chart_page[changed], final.chart_page[changed]))]
+    final_texels = page_texels(final, final_pages)
     for c in changed:
-        lum_f, own_f = page("full", int(full.chart_page[c]))
-        sub_f, m_f = _chart_texels(full, lum_f, own_f, int(c))
-        lum_n, own_n = page("final", int(final.chart_page[c]))
-        sub_n, m_n = _chart_texels(final, lum_n, own_n, int(c))
+        sub_f, m_f = full_texels(int(c))
+        sub_n, m_n = final_texels(int(c))
         if not m_f.any():
             continue
         d_f = display(sub_f)

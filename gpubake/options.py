@@ -164,8 +164,8 @@ SPECS: tuple[Spec, ...] = (
     Spec("page_spill", "str", "auto", "float pages beyond --page-memory: disk (written to "
          "the output's temporary folder, read back), redraw (drawn again when needed: "
          "nothing on disk, memory follows the pages in flight) or auto (default: redraw "
-         "on a hardware GPU, disk on a software rasterizer such as llvmpipe, where a "
-         "draw costs more than the disk)", choices=PAGE_SPILLS, runtime=True),
+         "with the GL backend, disk for the reference backend and external page bakers "
+         "such as Dask workers, whose draws are dear)", choices=PAGE_SPILLS, runtime=True),
     Spec("gl", "str", "auto", "OpenGL context: auto (EGL, then OSMesa; $GPUBAKE_GL_BACKEND "
          "overrides), egl or osmesa", choices=GL_BACKENDS, runtime=True),
     Spec("device", "int", None, "EGL device index", lo=0, hi=1024, optional=True,

@@ -5,9 +5,10 @@ A page is one (H, W, 4) float32 array: the luminance L (RGB) and the owning face
 int32 bits in alpha. ``--page-memory`` sets the budget shared by the page stores of
 one bake; ``--page-spill`` what happens beyond it: ``disk``, or ``redraw`` (nothing
 kept: the bake is deterministic, a second draw gives the same bits; memory follows
-the pages in flight and nothing goes to disk). A GPU draws a page in milliseconds; on
-llvmpipe a 2048^2 page of the 1M-triangle scenes costs ~0.5 s, more than writing and
-reading back its 64 MB (BENCHMARKS.md, section 10).
+the pages in flight and nothing goes to disk; the default with the GL backend). A GPU
+draws a page in milliseconds, llvmpipe a 2048^2 page of the 1M-triangle scenes in
+~0.2 s (BENCHMARKS.md, section 10). Minimisation's candidate charts are kept apart and
+first (:class:`gpubake.minimise.ChartStore`).
 """
 
 from __future__ import annotations

@@ -213,11 +213,18 @@ def _bake_into(scene, charts, layout, stage, stem, opts, progress, timings, page
     minimising = opts.minimise.max_error > 0
 
     t = time.perf_counter()
-    spill = _spill_policy(opts, renderer)
+    spill = _spill_policy(opts, external=page_baker is not None)
     full_store = _store(spill, budget, stage / ".float-full", scene, layout, bake_page)
     check = CheckAccumulator(scene, layout) if opts.check and not minimising else None
+    # minimisation's candidate charts are kept first (they are read again by decide and
+    # verify), whole pages with what is left of the budget
+    charts_kept = None
+    if minimising:
+        from .minimise import ChartStore, candidates
+
+        charts_kept = ChartStore(budget, layout, candidates(layout, charts), full_store.get)
     stats_acc, page_cover = _pass_full(scene, layout, bake_page, full_store, progress, check,
-                                       opts.primaries)
+                                       opts.primaries, charts_kept)
     timings["bake"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -229,8 +236,14 @@ def _bake_into(scene, charts, layout, stage, stem, opts, progress, timings, page
     if minimising:
         t = time.perf_counter()
         final, final_store, page_cover, mini = _minimise(
-            scene, charts, layout, full_store, page_cover, stage, colourer, bake_page, opts,
+            scene, charts, layout, charts_kept, page_cover, stage, colourer, bake_page, opts,
             progress, budget, spill)
+        # candidate charts whose full-density texels were kept in memory after pass 1, and
+        # those read from their page again (beyond --page-memory: drawn again or from disk)
+        mini.update(candidate_charts_kept=charts_kept.kept,
+                    candidate_charts_reread=charts_kept.not_kept)
+        charts_kept.close()
+        final_store = final_store or full_store  # None: nothing re-baked
         if opts.check:
             check = _check_pages(scene, final, final_store)
         timings["minimise"] = time.perf_counter() - t
@@ -264,13 +277,16 @@ def _bake_into(scene, charts, layout, stage, stem, opts, progress, timings, page
 
 
 # ---------------------------------------------------------------- the passes
-def _pass_full(scene, layout, bake_page, store: PageStore, progress, check, primaries):
-    """Pass 1: bake every page at full density into ``store``, accumulating the scene's
-    statistics; returns (statistics accumulator, covered texels of each page)."""
+def _pass_full(scene, layout, bake_page, store: PageStore, progress, check, primaries,
+               charts_kept=None):
+    """Pass 1: bake every page at full density into ``store`` (and minimisation's
+    candidate charts into ``charts_kept``), accumulating the scene's statistics; returns
+    (statistics accumulator, covered texels of each page)."""
     from .colour import StatsAccumulator
 
     stats_acc = StatsAccumulator(primaries)
-    cover = _bake_pages(scene, layout, bake_page, store, progress, check, stats_acc)
+    cover = _bake_pages(scene, layout, bake_page, store, progress, check, stats_acc,
+                        charts_kept)
     return stats_acc, cover
 
 
@@ -393,14 +409,14 @@ def _report(scene, layout, renderer, opts, page_cover, files, hdr_files, kept, c
     return report
 
 
-def _spill_policy(opts: BakeOptions, renderer: str) -> str:
-    """--page-spill auto: ``redraw`` on a hardware GPU, ``disk`` on a software
-    rasterizer (llvmpipe, softpipe, SwiftShader), the reference backend or a page baker
-    of unknown cost, where a draw costs more than writing and reading back a page."""
+def _spill_policy(opts: BakeOptions, external: bool) -> str:
+    """--page-spill auto: ``redraw`` with the GL backend (any renderer, llvmpipe too:
+    nothing goes to disk, memory follows the pages in flight), ``disk`` for the NumPy
+    reference backend and page bakers of unknown cost (Dask workers, a service's), whose
+    draw is far dearer than writing and reading back a page."""
     if opts.page_spill != "auto":
         return opts.page_spill
-    soft = ("llvmpipe", "softpipe", "swrast", "swiftshader", "reference", "external")
-    return "disk" if any(k in renderer.lower() for k in soft) else "redraw"
+    return "disk" if external or opts.backend != "gl" else "redraw"
 
 
 def _store(spill: str, budget: Budget, folder: Path, scene, layout, bake_page) -> PageStore:
@@ -426,7 +442,7 @@ def _redrawer(scene, layout, bake_page):
 
 
 def _bake_pages(scene, layout, bake_page, store: PageStore, progress, check=None,
-                stats_acc=None) -> list[int]:
+                stats_acc=None, charts_kept=None) -> list[int]:
     """Bake every page of ``layout`` into ``store``; returns the covered-texel count of
     each page."""
     prepare = getattr(bake_page, "prepare", None)
@@ -440,6 +456,8 @@ def _bake_pages(scene, layout, bake_page, store: PageStore, progress, check=None
         if stats_acc is not None:
             stats_acc.add_values(*page_values(page.luminance, page.owner, face_area,
                                               stats_acc.primaries))
+        if charts_kept is not None:
+            charts_kept.put(p, page.luminance, page.owner)
         store.put(p, page)
         return int(page.covered.sum())
 
@@ -460,16 +478,18 @@ def _bake_pages(scene, layout, bake_page, store: PageStore, progress, check=None
     return cover
 
 
-def _minimise(scene, charts, full, full_store, full_cover, stage, colourer, bake_page, opts,
-              progress, budget, spill):
-    """Choose chart densities from the full bake, bake the minimised layout, verify it
-    against the full bake and give charts that miss the bound their density back."""
+def _minimise(scene, charts, full, charts_kept, full_cover, stage, colourer, bake_page,
+              opts, progress, budget, spill):
+    """Choose chart densities from the full bake (its candidate charts' texels:
+    ``charts_kept``), bake the minimised layout, verify it against the full bake and give
+    charts that miss the bound their density back. Returns (final layout, its page
+    store -- None when nothing is re-baked --, covered texels per page, the report's
+    entry)."""
     from . import minimise
 
-    full_pages = full_store.get
-
+    chart_texels = charts_kept.texels  # the full bake's texels of a candidate chart
     display = colourer.display
-    dec = minimise.decide(full, charts, full_pages, display, opts.minimise,
+    dec = minimise.decide(full, charts, chart_texels, display, opts.minimise,
                           smooth=colourer.table is None)
     full_texels = int(full.chart_rect[full.chart_rep == np.arange(charts.count), 2:].prod(1).sum())
     info = {"max_error_lsb": opts.minimise.max_error, "constant_charts": 0, "scaled_charts": 0,
@@ -487,14 +507,14 @@ def _minimise(scene, charts, full, full_store, full_cover, stage, colourer, bake
         info["pages_final"] = full.page_count
         info["skipped"] = (f"predicted saving {full_texels - predicted} texels < "
                            f"{opts.minimise.min_saving:.0%} of {full_texels}")
-        return full, full_store, full_cover, info
+        return full, None, full_cover, info
     scale, constant = dec.scale.copy(), dec.constant.copy()
     for attempt in range(3):
         final = pack_charts(scene, charts, opts.layout, scale, constant)
         final_store = _store(spill, budget, stage / f".float-final{attempt}", scene, final,
                              bake_page)
         cover = _bake_pages(scene, final, bake_page, final_store, progress)
-        err = minimise.verify(full, final, charts, full_pages, final_store.get, display)
+        err = minimise.verify(full, final, charts, chart_texels, final_store.get, display)
         bad = err > opts.minimise.max_error
         if not bad.any() or attempt == 2:
             break

@@ -56,6 +56,9 @@ def test_bake_pages_on_dask_is_byte_identical(cluster, tmp_path):
     assert rd["atlases"]["count"] == rl["atlases"]["count"] >= 4  # several pages to spread
     assert rd["renderer"].startswith("dask (2 workers): ")
     assert {"room.wrl", "room.glb", "atlas_000.png"} <= set(names)
+    # --page-spill auto: a local GL bake draws pages again, Dask's pages go to disk
+    assert (rl["atlases"].pop("page_spill"), rd["atlases"].pop("page_spill")) == (
+        "redraw", "disk")
     for key in ("atlases", "layout", "outputs", "input"):
         assert rd[key] == rl[key], key
 

@@ -274,7 +274,8 @@ def _verify_pages():
 
 def _verify(lum_f, own_f, lum_n, own_n, final_const=True):
     full, final, charts = _verify_layouts(final_const)
-    return minimise.verify(full, final, charts, lambda p: (lum_f.astype(np.float32), own_f),
+    full_texels = minimise.page_texels(full, lambda p: (lum_f.astype(np.float32), own_f))
+    return minimise.verify(full, final, charts, full_texels,
                            lambda p: (lum_n.astype(np.float32), own_n),
                            lambda v: np.asarray(v, np.float64))
 
@@ -331,3 +332,37 @@ def test_verify_checks_changed_charts_only():
     e = _verify(*base, final_const=False)
     assert e[0] == _verify(*base)[0]
     assert e[1] == 0.0
+
+
+def test_chart_store_keeps_candidates_within_the_budget_and_reads_the_rest():
+    """ChartStore: a chart's kept texels are its page's (copied, so the page may go);
+    charts beyond the budget come from their page, each page read once in page order;
+    close() gives the bytes back."""
+    from gpubake.pagestore import Budget
+
+    full, _final, charts = _verify_layouts(True)
+    lum_f, own_f, _, _ = _verify_pages()
+    lum = lum_f.astype(np.float32)
+    reads = []
+
+    def pages(p):
+        reads.append(p)
+        return lum, own_f
+
+    cand = np.arange(charts.count)
+    want = {int(c): minimise.chart_texels(full, lum, own_f, int(c)) for c in cand}
+    for budget_bytes, kept in ((1 << 20, len(cand)), (0, 0)):
+        budget = Budget(budget_bytes)
+        store = minimise.ChartStore(budget, full, cand, pages)
+        page = lum.copy()
+        store.put(0, page, own_f)
+        page[:] = -1.0  # the kept texels are copies
+        assert (store.kept, store.not_kept) == (kept, len(cand) - kept)
+        reads.clear()
+        for c in cand:
+            sub, mask = store.texels(int(c))
+            np.testing.assert_array_equal(sub, want[int(c)][0])
+            np.testing.assert_array_equal(mask, want[int(c)][1])
+        assert reads == ([] if kept else [0])  # one read for all the charts of page 0
+        store.close()
+        assert budget.left == budget_bytes

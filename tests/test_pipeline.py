@@ -389,6 +389,10 @@ def test_pages_in_memory_on_disk_or_redrawn_give_the_same_bytes(tmp_path, room_p
         assert sum(ra["atlases"]["float_pages_spilled"].values()) == 0
     assert sum(rb["atlases"]["float_pages_spilled"].values()) == 0
     assert sum(rb["atlases"]["float_pages_redrawn"].values()) == 0
+    # minimisation's candidate charts: none kept without memory, read from their pages
+    ma, mb_ = ra["minimisation"], rb["minimisation"]
+    assert ma["candidate_charts_kept"] == 0 and mb_["candidate_charts_reread"] == 0
+    assert ma["candidate_charts_reread"] == mb_["candidate_charts_kept"] > 0
     files = sorted(p.name for p in a.iterdir() if p.name != "report.json")
     assert files == sorted(p.name for p in b.iterdir() if p.name != "report.json")
     import OpenImageIO as oiio
@@ -407,13 +411,16 @@ def test_pages_in_memory_on_disk_or_redrawn_give_the_same_bytes(tmp_path, room_p
     assert not [p for p in a.iterdir() if p.name.startswith(".")]
 
 
-def test_page_spill_auto_follows_the_renderer():
+def test_page_spill_auto_follows_the_backend():
+    """auto: redraw with the GL backend (llvmpipe included: nothing on disk by default),
+    disk for the reference backend and external page bakers (Dask, a service)."""
     from gpubake.options import build_options
     from gpubake.pipeline import _spill_policy
 
     auto = build_options({})
     assert auto.page_spill == "auto" and auto.page_memory_mb == 512
-    assert _spill_policy(auto, "llvmpipe (LLVM 15.0.6, 256 bits)") == "disk"
-    assert _spill_policy(auto, "reference (float64 NumPy)") == "disk"
-    assert _spill_policy(auto, "NVIDIA H100 80GB HBM3/PCIe/SSE2") == "redraw"
-    assert _spill_policy(build_options({"page_spill": "disk"}), "NVIDIA H100") == "disk"
+    assert _spill_policy(auto, external=False) == "redraw"
+    assert _spill_policy(auto, external=True) == "disk"
+    assert _spill_policy(build_options({"backend": "reference"}), external=False) == "disk"
+    assert _spill_policy(build_options({"page_spill": "disk"}), external=False) == "disk"
+    assert _spill_policy(build_options({"page_spill": "redraw"}), external=True) == "redraw"
