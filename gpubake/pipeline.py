@@ -112,13 +112,21 @@ def page_values(lum: np.ndarray, owner: np.ndarray, face_area: np.ndarray,
     from .colour import y_weights
 
     o = owner.ravel()
-    c = o >= 0
+    idx = np.flatnonzero(o >= 0)
     wr, wg, wb = y_weights(primaries)
-    w64 = np.asarray((wr, wg, wb), np.float64)  # float64 weights: float64 products
-    y = lum[:, :, 0] * w64[0]
-    y += lum[:, :, 1] * w64[1]
-    y += lum[:, :, 2] * w64[2]
-    return y.ravel()[c], face_area[o[c]]
+    # the covered texels first (whole RGBA rows when L is a page store's array), then
+    # float64 products of the float32 channels with float64 weights, summed in order
+    base = lum.base
+    if (isinstance(base, np.ndarray) and base.shape == lum.shape[:2] + (4,)
+            and base.dtype == lum.dtype and base.flags.c_contiguous
+            and lum.ctypes.data == base.ctypes.data and lum.strides == base.strides):
+        rows = np.take(base.reshape(-1, 4), idx, axis=0)
+    else:
+        rows = np.take(np.asarray(lum).reshape(-1, lum.shape[2]), idx, axis=0)
+    y = rows[:, 0] * np.float64(wr)
+    y += rows[:, 1] * np.float64(wg)
+    y += rows[:, 2] * np.float64(wb)
+    return y, np.take(face_area, np.take(o, idx))
 
 
 def export_mesh(scene: Scene, layout: Layout, page_files: tuple[str, ...]) -> ExportMesh:

@@ -424,3 +424,26 @@ def test_page_spill_auto_follows_the_backend():
     assert _spill_policy(build_options({"backend": "reference"}), external=False) == "disk"
     assert _spill_policy(build_options({"page_spill": "disk"}), external=False) == "disk"
     assert _spill_policy(build_options({"page_spill": "redraw"}), external=True) == "redraw"
+
+
+@pytest.mark.parametrize("view", [True, False])
+def test_page_values_are_the_direct_float64_products(view):
+    """page_values gathers the covered texels first (RGBA rows of a page store's array);
+    y and w are bit for bit the full-page float64 products, compacted."""
+    from gpubake.colour import y_weights
+    from gpubake.pipeline import page_values
+
+    rng = np.random.default_rng(5)
+    owner = rng.integers(-1, 40, (70, 90)).astype(np.int32)
+    rgba = rng.uniform(0, 1e5, (70, 90, 4)).astype(np.float32)
+    rgba[:, :, 3] = owner.view(np.float32)
+    lum = rgba[:, :, :3] if view else np.ascontiguousarray(rgba[:, :, :3])
+    area = rng.uniform(0.1, 2.0, 40)
+    y, w = page_values(lum, owner, area, "radiance")
+    wr, wg, wb = y_weights("radiance")
+    full = lum[:, :, 0].astype(np.float64) * wr
+    full += lum[:, :, 1].astype(np.float64) * wg
+    full += lum[:, :, 2].astype(np.float64) * wb
+    cov = owner >= 0
+    assert y.tobytes() == full[cov].tobytes()
+    assert w.tobytes() == area[owner[cov]].tobytes()

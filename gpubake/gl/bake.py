@@ -228,6 +228,7 @@ class GLBaker:
             vao.release()
             vbo.release()
         w, h = size
+        self.session.finish()  # the draw, without the GIL: worker threads run meanwhile
         rgba = np.empty((h, w, 4), np.float32)  # writable: the pipeline reuses its alpha
         self._lum.read_into(rgba)
         owner = np.empty((h, w), np.int32)

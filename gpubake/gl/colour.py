@@ -111,6 +111,7 @@ class GLColour:
         self.fbo.viewport = (0, 0, w, h)
         ctx.disable(moderngl.DEPTH_TEST)
         self.vao.render(moderngl.TRIANGLES, vertices=3)
+        self.session.finish()  # without the GIL (see GLSession.finish)
         # RGB read back by GL (glReadPixels GL_RGB): the same bytes as slicing the RGBA
         # attachment, without NumPy's strided 3-of-4 copy (~70 ms per 2048^2 page)
         if self.output == "float":

@@ -109,6 +109,22 @@ class _OSMesaLoader:
             self.lib.OSMesaDestroyContext(ctx)
 
 
+def _gl_function(ctx: moderngl.Context, backend: str, name: str):
+    """A GL entry point of ``ctx``'s backend as a ctypes function taking and returning
+    nothing (OSMesaGetProcAddress, or eglGetProcAddress: libglvnd's dispatch stub, which
+    calls the current context's)."""
+    if backend == "osmesa":
+        addr = ctx._gpubake_osmesa.load_opengl_function(name)
+    else:
+        egl = ctypes.CDLL(ctypes.util.find_library("EGL") or "libEGL.so.1")
+        egl.eglGetProcAddress.restype = ctypes.c_void_p
+        egl.eglGetProcAddress.argtypes = [ctypes.c_char_p]
+        addr = egl.eglGetProcAddress(name.encode())
+    if not addr:
+        raise GLUnavailableError(f"{backend}: no {name} entry point")
+    return ctypes.CFUNCTYPE(None)(addr)
+
+
 def _osmesa() -> moderngl.Context:
     loader = _OSMesaLoader()
     ctx = moderngl.init_context(loader=loader) or moderngl.get_context()
@@ -202,6 +218,7 @@ class GLSession:
         self._released = False
         self._programs: dict[tuple, moderngl.Program] = {}
         self._thread: threading.Thread | None = None
+        self._finish = None
         _leave_current(self)
         ctx, used = create_context(backend, device)  # current on this thread now
         self._ctx: moderngl.Context | None = ctx
@@ -229,6 +246,16 @@ class GLSession:
     def __repr__(self) -> str:
         state = "released" if self._released else "live"
         return f"<GLSession {self.backend} device={self.device} {state}: {self.renderer}>"
+
+    def finish(self) -> None:
+        """glFinish with the GIL released (moderngl holds it through every call, a read
+        back waiting for the draw included): called before reading a page back, so that
+        the bake's worker threads (statistics, gutter fill, PNG encoding) run while the
+        GL draws. Through ctypes, which releases the GIL around a foreign call."""
+        self.make_current()
+        if self._finish is None:
+            self._finish = _gl_function(self._ctx, self.backend, "glFinish")
+        self._finish()
 
     def _became_current(self) -> None:
         _TLS.session = weakref.ref(self)
