@@ -2,6 +2,7 @@
 
     python bench/bench_floor.py [--halls 27] [--subdiv 2] [--quick] [--repeat 1]
                                 [--timeout 1200] [--cache DIR] [--keep DIR] [--json F]
+                                [--variant '--page-spill disk' ...]
 
 Scene: :func:`gpubake.scenegen.generate_halls` (the "hall building": tiled floor
 texture at 560 texels/m, textured table and painting, translucent shades, a
@@ -31,7 +32,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import subprocess
 import sys
 import tempfile
@@ -76,26 +76,39 @@ def hall_scene(halls: int, subdiv: int, cache: Path) -> tuple[Path, dict]:
     return path, info
 
 
-def bake_cli(scene: Path, out: Path, timeout: float) -> dict:
-    """One end-to-end ``gpubake bake`` in a child process."""
+def bake_cli(scene: Path, out: Path, timeout: float, extra: tuple[str, ...] = ()) -> dict:
+    """One end-to-end ``gpubake bake`` (default options + ``extra``) in a child process;
+    its own peak RSS and CPU time from ``wait4``."""
+    import threading
+
     env = dict(os.environ)
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-    cmd = [sys.executable, "-m", "gpubake", "bake", str(scene), "-o", str(out), "--overwrite"]
+    cmd = [sys.executable, "-m", "gpubake", "bake", str(scene), "-o", str(out), "--overwrite",
+           *extra]
     t = time.perf_counter()
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL)
+    timer = threading.Timer(timeout, proc.kill)
+    timer.start()
     try:
-        subprocess.run(cmd, env=env, check=True, timeout=timeout, stdout=subprocess.DEVNULL)
-    except subprocess.TimeoutExpired:
-        return {"error": f"timed out after {timeout:.0f} s"}
-    except subprocess.CalledProcessError as exc:
-        return {"error": f"exit code {exc.returncode}"}
+        _, status, ru = os.wait4(proc.pid, 0)
+    finally:
+        timer.cancel()
+    proc.returncode = os.waitstatus_to_exitcode(status)
     wall = time.perf_counter() - t
+    if proc.returncode < 0:
+        return {"error": f"killed (signal {-proc.returncode}; timeout {timeout:.0f} s)"}
+    if proc.returncode:
+        return {"error": f"exit code {proc.returncode}"}
     rep = json.loads((out / "report.json").read_text())
     at = rep["atlases"]
     return {"wall": wall, "timings": rep["timings_s"], "pages": at["count"],
             "sizes": [list(s) for s in at["sizes"]], "covered": at["covered_texels"],
             "utilisation": at.get("utilisation_overall"),
             "triangles": rep["input"].get("triangles"),
-            "rss_children_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024}
+            "page_spill": at.get("page_spill"),
+            "spilled": sum(at.get("float_pages_spilled", {}).values()),
+            "redrawn": sum(at.get("float_pages_redrawn", {}).values()),
+            "cpu_s": ru.ru_utime + ru.ru_stime, "rss_mb": ru.ru_maxrss / 1024}
 
 
 def page_pngs(out: Path) -> list[Path]:
@@ -160,12 +173,20 @@ def floor(scene_path: Path, sizes: list[tuple[int, int]], pngs: list[Path],
 
 
 def run(halls: int, subdiv: int, repeat: int, timeout: float, cache: Path,
-        keep: Path | None) -> dict:
+        keep: Path | None, variants: list[str] = ()) -> dict:
     scene, info = hall_scene(halls, subdiv, cache)
     runs = []
+    also: dict[str, list[dict]] = {v: [] for v in variants}
     with tempfile.TemporaryDirectory(prefix="gpubake-floor-bake-") as d:
         out = keep or Path(d) / "out"
         for i in range(repeat):
+            # the variants interleaved with the default bake (the machine's load drifts)
+            for v in variants:
+                print(f"  bake {i + 1}/{repeat} [{v}]", file=sys.stderr)
+                r = bake_cli(scene, Path(d) / "variant", timeout, tuple(v.split()))
+                also[v].append(r)
+                if "error" not in r:
+                    print(f"    {r['wall']:.1f} s", file=sys.stderr)
             print(f"  bake {i + 1}/{repeat}: {info['triangles']:,} triangles", file=sys.stderr)
             r = bake_cli(scene, out, timeout)
             runs.append(r)
@@ -187,7 +208,8 @@ def run(halls: int, subdiv: int, repeat: int, timeout: float, cache: Path,
             "wall_s": wall, "timings": timings, "floor": fl,
             "floor_per_page": fl["total_s"] / pages, "wall_per_page": wall / pages,
             "ratio": fl["total_s"] / wall,
-            "rss_children_mb": max(r["rss_children_mb"] for r in runs)}
+            "rss_children_mb": max(r["rss_mb"] for r in runs),
+            "runs": runs, "variants": also}
 
 
 def tables(res: dict) -> str:
@@ -208,6 +230,21 @@ def tables(res: dict) -> str:
           " / ".join(f"{w:.1f}" for w in res["walls"]), res["wall_per_page"],
           res["floor_per_page"], f"{res['ratio']:.2f}", res["rss_children_mb"]]],
         "**Floor vs wall (end-to-end `gpubake bake`, default options)**"))
+    rows = []
+    for name, rs in [("default options", res.get("runs", []))] + list(
+            res.get("variants", {}).items()):
+        for r in rs:
+            if "error" in r:
+                rows.append([name, r["error"], *[""] * 8])
+                continue
+            rows.append([name, r["wall"], r["wall"] / n, res["floor_per_page"],
+                         f"{res['floor']['total_s'] / r['wall']:.2f}", r.get("page_spill"),
+                         r.get("spilled"), r.get("redrawn"), r.get("cpu_s"), r.get("rss_mb")])
+    if rows:
+        out.append(fmt_table(
+            ["bake", "wall s", "wall s/page", "floor s/page", "floor / wall", "page spill",
+             "float pages to disk", "pages drawn again", "CPU s", "peak RSS MB"], rows,
+            "**Every bake of the run (variants interleaved with the default bake)**"))
     rows = [[k, v["fill_s"], v["read_float_s"], v["read_owner_s"]]
             for k, v in fl["per_size"].items()]
     out.append(fmt_table(["page size", "(a) fill s", "(b) RGBA32F read s",
@@ -238,6 +275,9 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", type=Path,
                     default=Path(tempfile.gettempdir()) / "gpubake-bench")
     ap.add_argument("--keep", type=Path, help="bake into this folder and keep it")
+    ap.add_argument("--variant", action="append", default=[], metavar="ARGS",
+                    help="also bake with these extra CLI arguments (e.g. '--page-spill "
+                         "disk'), interleaved with the default bake; repeatable")
     add_json_args(ap)
     a = ap.parse_args(argv)
     if print_saved(a, tables):
@@ -245,7 +285,7 @@ def main(argv=None) -> int:
     if a.quick:
         a.halls, a.subdiv = 2, 1
     print(f"LP_NUM_THREADS={set_lp_threads()}")
-    res = run(a.halls, a.subdiv, a.repeat, a.timeout, a.cache, a.keep)
+    res = run(a.halls, a.subdiv, a.repeat, a.timeout, a.cache, a.keep, a.variant)
     emit(res, tables, a.json)
     return 0
 
