@@ -40,26 +40,29 @@ const float INV_PI = 0.318309886183790671538;
 // texel centre; all coordinates are relative to it, so they are small and
 // float32 keeps their precision). Inside: the normalised edge functions.
 // Outside: the nearest of the three clamped projections onto the edges.
+// Projection parameter of the origin onto edge a -> b, clamped to the edge.
+float edge_t(vec2 a, vec2 b) {
+    vec2 d = b - a;
+    float dd = dot(d, d);
+    return dd > 0.0 ? clamp(-dot(a, d) / dd, 0.0, 1.0) : 0.0;
+}
+
 vec3 nearest_bary(vec2 r0, vec2 r1, vec2 r2, float s) {
     vec3 w = s * vec3(r1.x * r2.y - r1.y * r2.x, r2.x * r0.y - r2.y * r0.x,
                       r0.x * r1.y - r0.y * r1.x);
     if (w.x >= 0.0 && w.y >= 0.0 && w.z >= 0.0) return w / (w.x + w.y + w.z);
-    vec2 R[3] = vec2[3](r0, r1, r2);
+    // the three edges written out (constant indices: see bary_dp on llvmpipe and arrays)
     float best = 1e30;
     vec3 bw = vec3(1.0, 0.0, 0.0);
-    for (int e = 0; e < 3; ++e) {
-        vec2 a = R[e], d = R[(e + 1) % 3] - R[e];
-        float dd = dot(d, d);
-        float t = dd > 0.0 ? clamp(-dot(a, d) / dd, 0.0, 1.0) : 0.0;
-        vec2 q = a + t * d;
-        float q2 = dot(q, q);
-        if (q2 < best) {
-            best = q2;
-            bw = vec3(0.0);
-            bw[e] = 1.0 - t;
-            bw[(e + 1) % 3] = t;
-        }
-    }
+    float t = edge_t(r0, r1);
+    vec2 q = r0 + t * (r1 - r0);
+    if (dot(q, q) < best) { best = dot(q, q); bw = vec3(1.0 - t, t, 0.0); }
+    t = edge_t(r1, r2);
+    q = r1 + t * (r2 - r1);
+    if (dot(q, q) < best) { best = dot(q, q); bw = vec3(0.0, 1.0 - t, t); }
+    t = edge_t(r2, r0);
+    q = r2 + t * (r0 - r2);
+    if (dot(q, q) < best) { bw = vec3(t, 0.0, 1.0 - t); }
     return bw;
 }
 
@@ -72,23 +75,25 @@ vec3 nearest_bary(vec2 r0, vec2 r1, vec2 r2, float s) {
 // Outside: the nearest clamped projection onto the three edges, each edge taken
 // with its endpoints in lexicographic order, so that faces sharing an edge or a
 // corner get bit-identical distances from it (the tie then goes to draw order).
+// Squared distance from the origin to the segment a - b, its endpoints taken in
+// lexicographic order (the same bits for both faces sharing the edge).
+double edge_dist2(dvec2 a, dvec2 b) {
+    if (b.x < a.x || (b.x == a.x && b.y < a.y)) { dvec2 t = a; a = b; b = t; }
+    dvec2 d = b - a;
+    double dd = dot(d, d);
+    double t = dd > 0.0lf ? clamp(-dot(a, d) / dd, 0.0lf, 1.0lf) : 0.0lf;
+    dvec2 q = a + t * d;
+    return dot(q, q);
+}
+
 double owner_dist(dvec2 R[3]) {
     dvec3 e = dvec3(R[1].x * R[2].y - R[1].y * R[2].x, R[2].x * R[0].y - R[2].y * R[0].x,
                     R[0].x * R[1].y - R[0].y * R[1].x);
     bool pos = e.x >= 0.0lf && e.y >= 0.0lf && e.z >= 0.0lf;
     bool neg = e.x <= 0.0lf && e.y <= 0.0lf && e.z <= 0.0lf;
     if ((pos || neg) && e.x + e.y + e.z != 0.0lf) return 0.0lf;
-    double best = 1e30lf;
-    for (int k = 0; k < 3; ++k) {
-        dvec2 a = R[k], b = R[(k + 1) % 3];
-        if (b.x < a.x || (b.x == a.x && b.y < a.y)) { dvec2 t = a; a = b; b = t; }
-        dvec2 d = b - a;
-        double dd = dot(d, d);
-        double t = dd > 0.0lf ? clamp(-dot(a, d) / dd, 0.0lf, 1.0lf) : 0.0lf;
-        dvec2 q = a + t * d;
-        best = min(best, dot(q, q));
-    }
-    return sqrt(best);
+    return sqrt(min(min(edge_dist2(R[0], R[1]), edge_dist2(R[1], R[2])),
+                    edge_dist2(R[2], R[0])));
 }
 
 // The barycentrics used for interpolation, in double precision from the corners
@@ -105,16 +110,18 @@ dvec3 bary_dp(dvec2 a, dvec2 b, dvec2 c, vec3 w) {
         dvec3 e = dvec3(b.x * c.y - b.y * c.x, c.x * a.y - c.y * a.x, a.x * b.y - a.y * b.x);
         return e / (e.x + e.y + e.z);
     }
-    // on an edge (one weight 0): the projection parameter in double
-    dvec2 P[3] = dvec2[3](a, b, c);
+    // on an edge (one weight 0): the projection parameter in double. The edge's corners
+    // are picked with selects, not by indexing an array with the per-texel k: llvmpipe
+    // spills dynamically indexed arrays to memory lane by lane (that made a page of
+    // small triangles 2x slower)
     int k = (w.x == 0.0) ? 1 : ((w.y == 0.0) ? 2 : 0);  // edge k -> k+1
     if ((w.x == 0.0 ? 1 : 0) + (w.y == 0.0 ? 1 : 0) + (w.z == 0.0 ? 1 : 0) >= 2) return dvec3(w);
-    dvec2 d = P[(k + 1) % 3] - P[k];
-    double t = clamp(-dot(P[k], d) / dot(d, d), 0.0lf, 1.0lf);
-    dvec3 o = dvec3(0.0lf);
-    o[k] = 1.0lf - t;
-    o[(k + 1) % 3] = t;
-    return o;
+    dvec2 p = k == 0 ? a : (k == 1 ? b : c);
+    dvec2 q = k == 0 ? b : (k == 1 ? c : a);
+    dvec2 d = q - p;
+    double t = clamp(-dot(p, d) / dot(d, d), 0.0lf, 1.0lf);
+    return k == 0 ? dvec3(1.0lf - t, t, 0.0lf)
+                  : (k == 1 ? dvec3(0.0lf, 1.0lf - t, t) : dvec3(t, 0.0lf, 1.0lf - t));
 }
 
 #ifdef TEXTURED
