@@ -49,6 +49,27 @@ const float TIP_MAX = 4.0;
 
 float cross2(vec2 a, vec2 b) { return a.x * b.y - a.y * b.x; }
 
+// One vertex of the region, carrying the whole face (flat outputs).
+void emit_vertex(vec2 v, vec2 p0, vec2 p1, vec2 p2) {
+    g_p[0] = p0; g_p[1] = p1; g_p[2] = p2;
+    for (int j = 0; j < 3; ++j) {
+        g_ep[j] = v_ep[j];
+#ifdef TRANSMISSIVE
+        g_en[j] = v_en[j];
+#endif
+#ifdef TEXTURED
+        g_uv[j] = v_uv[j];
+#endif
+    }
+#ifdef TEXTURED
+    g_uvbase = v_uvbase[0];
+#endif
+    g_face = u_face_base + gl_PrimitiveIDIn;
+    g_mat = v_mat[0];
+    gl_Position = vec4(v / u_page_size * 2.0 - 1.0, 0.0, 1.0);
+    EmitVertex();
+}
+
 // One convex polygon as a triangle strip (order 0, 1, n-1, 2, n-2, ...), every vertex
 // carrying the whole face (flat outputs).
 void emit_polygon(vec2 poly[8], int n, vec2 p0, vec2 p1, vec2 p2) {
@@ -108,7 +129,11 @@ void main() {
         compact = compact && max(abs(t.x), abs(t.y)) <= TIP_MAX;
     }
     if (compact) {
-        emit_polygon(V, 3, p0, p1, p2);
+        // three vertices written out: no loop with a dynamic array index per primitive
+        emit_vertex(V[0], p0, p1, p2);
+        emit_vertex(V[1], p0, p1, p2);
+        emit_vertex(V[2], p0, p1, p2);
+        EndPrimitive();
         return;
     }
     vec2 lo = min(min(p0, p1), p2) - vec2(0.5 + COVER_EPS);
