@@ -114,7 +114,7 @@ def fill_gutter(
     channels: only the first ``channels`` channels are image values (push-pull
               fills those); ring texels copy all C channels of their source, so
               an RGBA page whose alpha holds other data is filled without
-              splitting it (the alpha of push-pull texels is left as it was).
+              splitting it (the other channels of push-pull texels become 0).
 
     Returns a new float32 array of the shape of ``img`` (``img`` itself with
     ``inplace``), and the chart map.
@@ -159,12 +159,12 @@ def fill_gutter(
         else:
             src_chart[covered] = chart_id[covered]
 
-    flat = out.reshape(-1, cc)
+    flat = _texels(out)
     if covered.any() and not covered.all() and rings > 0:
         # phase 1: every texel of rings 1..`rings` copies one covered texel at
         # chessboard distance exactly its ring number
         t, s, far = ring_sources(covered, rings)
-        flat[t] = flat[s]
+        flat[t] = flat[s]  # whole texels, bytes as they are
         if src_chart is not None:
             src_chart.ravel()[t] = src_chart.ravel()[s]
     else:
@@ -173,16 +173,29 @@ def fill_gutter(
     if far.any():
         # phase 2: push-pull for the rest (all zeros when nothing is covered)
         holes = np.flatnonzero(far)
-        vals = out if cv == cc else out[:, :, :cv]
-        if cv == cc:
-            flat[holes] = 0.0
-            flat[holes] = _push_pull(vals, ~far, holes, _base_level(rings))
-        else:
-            flat[holes, :cv] = 0.0
-            flat[holes, :cv] = _push_pull(vals, ~far, holes, _base_level(rings))
+        flat[holes] = 0
+        # every channel is pushed and pulled (contiguous sums are ~7x faster than sums
+        # of a strided RGB view); only the first ``cv`` are kept, the others are 0
+        with np.errstate(invalid="ignore", over="ignore"):  # other data in the others
+            pp = _push_pull(out, ~far, holes, _base_level(rings))
+        pp[:, cv:] = 0.0
+        flat[holes] = pp.view(flat.dtype).reshape(-1) if flat.ndim == 1 else pp
 
     res = out[:, :, 0] if squeeze else out
     return (res, src_chart) if return_chart else res
+
+
+_TEXEL_VIEW = {1: np.float32, 2: np.float64, 4: np.complex128}
+
+
+def _texels(img: np.ndarray) -> np.ndarray:
+    """A C-contiguous (H, W, C) float32 image with one element per texel: a 1-D view of
+    4, 8 or 16-byte items for C = 1, 2, 4 (gathers and scatters of whole texels ~4x
+    faster than of (N, C) rows; the bytes are moved, never converted), else (H W, C)."""
+    view = _TEXEL_VIEW.get(img.shape[2])
+    if view is not None and img.flags.c_contiguous:
+        return img.view(view).reshape(-1)
+    return img.reshape(-1, img.shape[2])
 
 
 # neighbour preference of the ring fill: the 4-neighbours (N, S, W, E), then the

@@ -289,18 +289,22 @@ def test_fill_deterministic():
 def test_fill_inplace_rgba_same_bytes_as_a_copy():
     """The write pass fills the page store's RGBA array in place (``channels=3``): RGB
     byte-identical to filling a copy of RGB; ring texels carry their source's alpha;
-    push-pull leaves alpha alone; covered texels are untouched."""
+    push-pull texels get alpha 0; covered texels are untouched."""
     for img, covered, _, _ in make_pages(2, 4, partial=True, seed=4):
         img = img.astype(np.float32)
         want = fill_gutter(img, covered)
-        alpha = np.random.default_rng(1).uniform(-5, 5, covered.shape).astype(np.float32)
+        # owner ids as int32 bits in alpha, as a page store keeps them (-1: a NaN pattern)
+        alpha = np.random.default_rng(1).integers(-1, 9, covered.shape).astype(
+            np.int32).view(np.float32)
         rgba = np.concatenate([img, alpha[:, :, None]], axis=2)
         out = fill_gutter(rgba, covered, inplace=True, channels=3)
         assert out is rgba
         assert rgba[:, :, :3].tobytes() == want.tobytes()
         t, s, far = ring_sources(covered, 16)
-        np.testing.assert_array_equal(rgba[:, :, 3].ravel()[t], alpha.ravel()[s])
-        np.testing.assert_array_equal(rgba[:, :, 3][far | covered], alpha[far | covered])
+        bits, abits = rgba[:, :, 3].view(np.int32), alpha.view(np.int32)
+        np.testing.assert_array_equal(bits.ravel()[t], abits.ravel()[s])
+        np.testing.assert_array_equal(bits[covered], abits[covered])
+        assert (bits[far] == 0).all()
         same = img.copy()
         assert fill_gutter(same, covered, inplace=True) is same
         assert same.tobytes() == want.tobytes()
