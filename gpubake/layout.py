@@ -63,7 +63,13 @@ class LayoutOptions:
 
 
 def _tri_area3(p: np.ndarray) -> np.ndarray:
-    return 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+    # np.cross and np.linalg.norm's own arithmetic, written out (same bits, ~3x faster)
+    a = p[:, 1] - p[:, 0]
+    b = p[:, 2] - p[:, 0]
+    cx = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    cy = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    cz = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return 0.5 * np.sqrt(cx * cx + cy * cy + cz * cz)
 
 
 def _tri_area2(uv: np.ndarray) -> np.ndarray:
@@ -240,9 +246,13 @@ def _boxes(uv: np.ndarray, chart: np.ndarray, n: int) -> tuple[np.ndarray, np.nd
     """(n, 2) min and max corner of each chart's texel box."""
     cmin = np.full((n, 2), np.inf)
     cmax = np.full((n, 2), -np.inf)
-    flat_c = np.repeat(chart, uv.shape[1])
-    np.minimum.at(cmin, flat_c, uv.reshape(-1, 2))
-    np.maximum.at(cmax, flat_c, uv.reshape(-1, 2))
+    # each face's own box first (corner by corner: numpy reduces a 3-long middle axis
+    # slowly), then a third of the scattered ufunc.at work
+    lo, hi = uv[:, 0], uv[:, 0]
+    for k in range(1, uv.shape[1]):
+        lo, hi = np.minimum(lo, uv[:, k]), np.maximum(hi, uv[:, k])
+    np.minimum.at(cmin, chart, lo)
+    np.maximum.at(cmax, chart, hi)
     return cmin, cmax
 
 
