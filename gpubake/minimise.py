@@ -100,6 +100,7 @@ class ChartStore:
         self._by_page = {int(p): charts[cp == p] for p in np.unique(cp)}
         self._mem: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._bytes = 0
+        self._pages = pages
         self._read = page_texels(layout, pages)
         self.kept = 0  # charts held in memory
         self.not_kept = 0  # charts read from their page again when asked for
@@ -121,10 +122,12 @@ class ChartStore:
         return kept if kept is not None else self._read(int(c))
 
     def close(self) -> None:
-        """Forget every chart (the memory goes back to the budget)."""
+        """Forget every chart (the memory goes back to the budget) and the page last read
+        for the charts not kept (a 64 MB page held past its store's life otherwise)."""
         self._mem.clear()
         self.budget.left += self._bytes
         self._bytes = 0
+        self._read = page_texels(self.layout, self._pages)
 
 
 def _predict(d: np.ndarray, mask: np.ndarray, k: int) -> float:

@@ -150,7 +150,9 @@ def fill_gutter(
             raise ValueError("inplace needs a C-contiguous, writable float32 image")
         out = img
     else:
-        out = img.astype(np.float32, copy=True)
+        # C order: the texel views below must alias ``out`` (an F-ordered copy would make
+        # them copies, and the fill would go nowhere)
+        out = img.astype(np.float32, order="C", copy=True)
     src_chart = None
     if return_chart:
         src_chart = np.full((hh, ww), -1, np.int32)

@@ -230,6 +230,26 @@ def test_texture_pixel_coords_bases_are_reduced():
     np.testing.assert_array_equal(base_c[inside], full[inside])
 
 
+def test_texture_pixel_coords_clamp_keeps_wide_faces():
+    """CLAMP_TO_EDGE: moving a face's base never changes a clamped index, also for a
+    face spanning more than 2^30 pixels (the clip's floor is int32's, not 2^30)."""
+    from gpubake.gl.bake import texture_pixel_coords
+
+    size = (64, 32)
+    # x from about -1.5e9 to +40 pixels (and a narrow far-out face, and one inside)
+    uv = np.array([[[-1.5e9 / 64, 0.1], [40 / 64, 0.2], [0.3, 0.9]],
+                   [[-4e8, -4e8], [-4e8 + 0.1, -4e8], [-4e8, -4e8 + 0.1]],
+                   [[0.2, 0.2], [0.7, 0.3], [0.4, 0.8]]])
+    loc, base = texture_pixel_coords(uv, size, (CLAMP_TO_EDGE, CLAMP_TO_EDGE))
+    x = uv * np.asarray(size, np.float64) - 0.5
+    n = np.asarray(size) - 1
+    for t in np.linspace(0.0, 1.0, 7):  # along each edge, both ends included
+        pts = x + t * (np.roll(x, -1, axis=1) - x)
+        got = np.clip(base[:, None, :].astype(np.int64)
+                      + np.floor(pts - (x - loc)).astype(np.int64), 0, n)
+        np.testing.assert_array_equal(got, np.clip(np.floor(pts).astype(np.int64), 0, n))
+
+
 def test_illuminance_range_1e_6_to_1e9(gl_session):
     rng = np.random.default_rng(11)
     xy = random_triangles(rng, 1000, 128, 128)

@@ -9,7 +9,9 @@ on hand-made pages with planted violations.
 
 from __future__ import annotations
 
+import gc
 import json
+import weakref
 
 import numpy as np
 import pytest
@@ -344,10 +346,12 @@ def test_chart_store_keeps_candidates_within_the_budget_and_reads_the_rest():
     lum_f, own_f, _, _ = _verify_pages()
     lum = lum_f.astype(np.float32)
     reads = []
+    page_ref: list = []
 
     def pages(p):
         reads.append(p)
-        return lum, own_f
+        page_ref.append(lum.copy())  # a fresh array per read, as a page store's
+        return page_ref[-1], own_f
 
     cand = np.arange(charts.count)
     want = {int(c): minimise.chart_texels(full, lum, own_f, int(c)) for c in cand}
@@ -364,5 +368,11 @@ def test_chart_store_keeps_candidates_within_the_budget_and_reads_the_rest():
             np.testing.assert_array_equal(sub, want[int(c)][0])
             np.testing.assert_array_equal(mask, want[int(c)][1])
         assert reads == ([] if kept else [0])  # one read for all the charts of page 0
+        held = weakref.ref(page_ref[0]) if page_ref else None
+        page_ref.clear()
+        del sub, mask  # views of the page
         store.close()
         assert budget.left == budget_bytes
+        if held is not None:  # close() lets the page last read go
+            gc.collect()
+            assert held() is None

@@ -314,6 +314,22 @@ def test_fill_inplace_rgba_same_bytes_as_a_copy():
         fill_gutter(rgba, covered, channels=5)
 
 
+def test_fill_any_memory_order_same_bytes():
+    """A Fortran-ordered or strided input is filled like its C-ordered copy (the texel
+    views must alias the copy the fill writes)."""
+    for img, covered, _, _ in make_pages(2, 4, partial=True, seed=6):
+        img = img.astype(np.float32)
+        img[~covered] = np.nan
+        want = fill_gutter(np.ascontiguousarray(img), covered)
+        assert np.isfinite(want).all()
+        for variant in (np.asfortranarray(img), img.transpose(1, 0, 2).copy().transpose(1, 0, 2)):
+            assert not variant.flags.c_contiguous
+            assert fill_gutter(variant, covered).tobytes() == want.tobytes()
+        rgba = np.concatenate([img, np.ones_like(img[:, :, :1])], axis=2)
+        out = fill_gutter(rgba[:, :, :3], covered)  # a strided view of the RGBA page
+        assert out.tobytes() == want.tobytes()
+
+
 # -- downsample_box -------------------------------------------------------------
 
 

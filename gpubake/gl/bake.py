@@ -17,7 +17,6 @@ import numpy as np
 
 from ..stages import (
     CLAMP_TO_EDGE,
-    REPEAT,
     WRAP_PERIOD,
     BakedPage,
     FaceData,
@@ -28,8 +27,7 @@ from ..stages import (
 from .session import GLSession, GLSessionReleasedError, as_session
 
 
-def texture_pixel_coords(uv0: np.ndarray, size: tuple[int, int],
-                         wrap: tuple[int, int] = (REPEAT, REPEAT)
+def texture_pixel_coords(uv0: np.ndarray, size: tuple[int, int], wrap: tuple[int, int]
                          ) -> tuple[np.ndarray, np.ndarray]:
     """Split texture coordinates into local pixel coordinates and an integer base.
 
@@ -43,8 +41,10 @@ def texture_pixel_coords(uv0: np.ndarray, size: tuple[int, int],
     ``[0, n)`` under REPEAT, ``[0, 2n)`` under MIRRORED_REPEAT (n the texture's size
     along the axis); under CLAMP_TO_EDGE it is clipped to ``[-(span + 2), n + 1]`` (span:
     the face's extent in pixels), beyond which every index of the face clamps to the
-    same edge texel. So the shader's indices are small and non-negative
-    (``shaders/texture.glsl``) and any finite coordinate fits in int32.
+    same edge texel (and never below -(2^31 - 1), int32's range: a face spanning ~2^31
+    pixels is beyond any texture lookup's precision anyway). So the shader's indices are
+    small and non-negative (``shaders/texture.glsl``) and any finite coordinate fits in
+    int32.
     Returns (local (F, 3, 2) float64, base (F, 2) int32).
     """
     x = np.asarray(uv0, np.float64) * np.asarray(size, np.float64) - 0.5
@@ -54,7 +54,7 @@ def texture_pixel_coords(uv0: np.ndarray, size: tuple[int, int],
         n = float(size[a])
         if wrap[a] == CLAMP_TO_EDGE:
             span = np.ceil(local[:, :, a].max(axis=1))
-            base[:, a] = np.clip(base[:, a], np.maximum(-(span + 2), -2.0 ** 30), n + 1)
+            base[:, a] = np.clip(base[:, a], np.maximum(-(span + 2), -(2.0 ** 31 - 1)), n + 1)
         else:
             base[:, a] = np.mod(base[:, a], n * WRAP_PERIOD[wrap[a]])
     return local, base.astype(np.int32)

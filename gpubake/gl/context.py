@@ -251,8 +251,9 @@ class GLSession:
         """glFinish with the GIL released (moderngl holds it through every call, a read
         back waiting for the draw included): called before reading a page back, so that
         the bake's worker threads (statistics, gutter fill, PNG encoding) run while the
-        GL draws. Through ctypes, which releases the GIL around a foreign call."""
-        self.make_current()
+        GL draws. Through ctypes, which releases the GIL around a foreign call. For the
+        thread the session is current on, right after drawing (it does not make the
+        context current, so queued objects are collected where they were before)."""
         if self._finish is None:
             self._finish = _gl_function(self._ctx, self.backend, "glFinish")
         self._finish()
