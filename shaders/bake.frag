@@ -131,20 +131,38 @@ dvec3 bary_dp(dvec2 a, dvec2 b, dvec2 c, vec3 w) {
 void main() {
     vec2 c = gl_FragCoord.xy;  // texel centre (i + 0.5, j + 0.5)
     vec2 r0 = g_p[0] - c, r1 = g_p[1] - c, r2 = g_p[2] - c;
-    // separating axes x and y
-    vec2 lo = min(min(r0, r1), r2), hi = max(max(r0, r1), r2);
-    if (lo.x >= 0.5 || lo.y >= 0.5 || hi.x <= -0.5 || hi.y <= -0.5) discard;
-    // separating axes along the three edge normals
     float s = (r1.x - r0.x) * (r2.y - r0.y) - (r1.y - r0.y) * (r2.x - r0.x) > 0.0 ? 1.0 : -1.0;
-    vec2 R[3] = vec2[3](r0, r1, r2);
-    for (int e = 0; e < 3; ++e) {
-        vec2 d = R[(e + 1) % 3] - R[e];
-        vec2 n = s * vec2(d.y, -d.x);
-        if (-dot(n, R[e]) >= 0.5 * (abs(n.x) + abs(n.y))) discard;
+    // Interior fast path: the texel centre is strictly inside the triangle when its three
+    // float32 edge functions (those of nearest_bary) exceed their rounding bound. The
+    // corners' float32 differences from the centre and the products each round by at most
+    // 2^-24 relative, so the exact edge function is within ~2^-22 (|a b| + |c d|) of the
+    // float one; the margin 2^-19 (|a b| + |c d|) keeps 8x of that. Then rules 1 and 5 need
+    // no test: a centre inside a triangle (positive area, all exact edge functions of one
+    // sign) means a covered texel, and owner_dist's double edge functions (exact corners)
+    // have that same sign: distance 0. Same results as the tests below, without them.
+    vec3 ef = s * vec3(r1.x * r2.y - r1.y * r2.x, r2.x * r0.y - r2.y * r0.x,
+                       r0.x * r1.y - r0.y * r1.x);
+    vec3 eb = 1.9073486e-6 * vec3(abs(r1.x * r2.y) + abs(r1.y * r2.x),  // 2^-19
+                                  abs(r2.x * r0.y) + abs(r2.y * r0.x),
+                                  abs(r0.x * r1.y) + abs(r0.y * r1.x));
+    bool interior = ef.x > eb.x && ef.y > eb.y && ef.z > eb.z;
+    if (!interior) {
+        // separating axes x and y
+        vec2 lo = min(min(r0, r1), r2), hi = max(max(r0, r1), r2);
+        if (lo.x >= 0.5 || lo.y >= 0.5 || hi.x <= -0.5 || hi.y <= -0.5) discard;
+        // separating axes along the three edge normals
+        vec2 R[3] = vec2[3](r0, r1, r2);
+        for (int e = 0; e < 3; ++e) {
+            vec2 d = R[(e + 1) % 3] - R[e];
+            vec2 n = s * vec2(d.y, -d.x);
+            if (-dot(n, R[e]) >= 0.5 * (abs(n.x) + abs(n.y))) discard;
+        }
     }
     dvec2 RD[3] = dvec2[3](dvec2(g_p[0]) - dvec2(c), dvec2(g_p[1]) - dvec2(c),
                            dvec2(g_p[2]) - dvec2(c));
-    gl_FragDepth = float(owner_dist(RD) / 0.75lf);
+    float depth = 0.0;
+    if (!interior) depth = float(owner_dist(RD) / 0.75lf);
+    gl_FragDepth = depth;
     vec3 w = nearest_bary(r0, r1, r2, s);
 
     dvec3 wd = bary_dp(RD[0], RD[1], RD[2], w);
