@@ -263,10 +263,18 @@ def test_baker_and_colour_release_their_objects(gl_session):
     mats = [Material("t", kd=0.5, texture=0)]
     baker = GLBaker(gl_session, mats, [Texture("t", np.full((4, 4, 3), 0.5, np.float32))])
     baker.bake_page(0, (32, 32), tex_faces)
-    baker.bake_page(1, (16, 16), tex_faces)  # new targets: the 32 x 32 ones are freed
+    lum32 = baker._lum
+    baker.bake_page(1, (16, 16), tex_faces)  # new targets; the 32 x 32 ones are kept
+    first16 = [baker._fbo, baker._lum, baker._owner, baker._depth]
+    baker.bake_page(2, (32, 32), tex_faces)  # pages alternating sizes reuse their targets
+    assert baker._lum is lum32 and baker.draw_calls == 3
+    baker.bake_page(3, (8, 8), tex_faces)  # a third size: the least recently used goes
+    for obj in first16:
+        assert type(obj.mglo).__name__ == "InvalidObject", obj
+    assert type(lum32.mglo).__name__ != "InvalidObject"
     held = [*baker._tex.values(), baker._mats, baker._fbo, baker._lum, baker._owner,
-            baker._depth]
-    assert len(held) == 6 and all(o is not None for o in held)
+            baker._depth, lum32]
+    assert len(held) == 7 and all(o is not None for o in held)
     from gpubake import colour as C
 
     L = np.random.default_rng(1).uniform(0, 100, (8, 8, 3)).astype(np.float32)
@@ -277,7 +285,13 @@ def test_baker_and_colour_release_their_objects(gl_session):
     assert setup.lut is not None
     colour = GLColour(gl_session, {setup.define: True}, setup.uniforms, setup.lut)
     colour.apply(L)
+    src8 = colour.src
+    colour.apply(L[:4])
+    colour.apply(L)  # the 8 x 8 targets again, not new ones
+    assert colour.src is src8
     held_c = [colour.src, colour.dst, colour.fbo, colour.vao, colour.lut]
+    colour.apply(L[:4])
+    held_c += [colour.src, colour.dst, colour.fbo]
     prog = colour.prog
     baker.release()
     colour.release()

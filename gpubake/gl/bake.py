@@ -60,6 +60,9 @@ def texture_pixel_coords(uv0: np.ndarray, size: tuple[int, int], wrap: tuple[int
     return local, base.astype(np.int32)
 
 
+#: page sizes whose render targets a GLBaker (and a GLColour) keeps
+TARGET_SIZES = 2
+
 _DTYPES = {"f": np.float32, "f8": np.float64, "i": np.int32}
 
 
@@ -92,6 +95,10 @@ class GLBaker:
         self._tex: dict[int, moderngl.Texture] = {}
         self._fbo_size: tuple[int, int] | None = None
         self._fbo = self._lum = self._owner = self._depth = None
+        # render targets of the last TARGET_SIZES page sizes (a layout's last page is often
+        # smaller: pages alternating between two sizes keep both instead of reallocating
+        # 96 MB of attachments per page), the current ones in the attributes above
+        self._targets: dict[tuple[int, int], tuple] = {}
         self._mats: moderngl.Texture | None = None
         self._released = False
         self.draw_calls = 0
@@ -112,18 +119,24 @@ class GLBaker:
         return tex
 
     def _release_targets(self) -> None:
-        self.session.release_objects(self._fbo, self._lum, self._owner, self._depth)
+        for objs in self._targets.values():
+            self.session.release_objects(*objs)
+        self._targets.clear()
         self._fbo = self._lum = self._owner = self._depth = None
         self._fbo_size = None
 
     def _framebuffer(self, size: tuple[int, int]) -> moderngl.Framebuffer:
-        if self._fbo_size != size:
-            self._release_targets()
-            self._lum = self.ctx.texture(size, 4, dtype="f4")
-            self._owner = self.ctx.texture(size, 1, dtype="i4")
-            self._depth = self.ctx.depth_texture(size)
-            self._fbo = self.ctx.framebuffer([self._lum, self._owner], self._depth)
-            self._fbo_size = size
+        objs = self._targets.pop(size, None)
+        if objs is None:
+            while len(self._targets) >= TARGET_SIZES:  # the least recently used size goes
+                self.session.release_objects(*self._targets.pop(next(iter(self._targets))))
+            lum = self.ctx.texture(size, 4, dtype="f4")
+            owner = self.ctx.texture(size, 1, dtype="i4")
+            depth = self.ctx.depth_texture(size)
+            objs = (self.ctx.framebuffer([lum, owner], depth), lum, owner, depth)
+        self._targets[size] = objs  # most recently used last
+        self._fbo, self._lum, self._owner, self._depth = objs
+        self._fbo_size = size
         return self._fbo
 
     def release(self) -> None:
@@ -132,8 +145,8 @@ class GLBaker:
         if self._released:
             return
         self._released = True
-        self.session.release_objects(self._fbo, self._lum, self._owner, self._depth,
-                                     *self._tex.values(), self._mats)
+        self._release_targets()
+        self.session.release_objects(*self._tex.values(), self._mats)
         self._tex.clear()
         self._mats = None
         self._fbo = self._lum = self._owner = self._depth = None

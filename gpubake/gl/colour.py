@@ -7,6 +7,7 @@ from __future__ import annotations
 import moderngl
 import numpy as np
 
+from .bake import TARGET_SIZES
 from .session import GLSession, GLSessionReleasedError, as_session
 
 
@@ -60,6 +61,8 @@ class GLColour:
         self.vao = ctx.vertex_array(self.prog, [])
         self.src = self.dst = self.fbo = None
         self._size: tuple[tuple[int, int], int] | None = None
+        # targets per (size, components), the last TARGET_SIZES kept (as GLBaker's)
+        self._targets: dict[tuple[tuple[int, int], int], tuple] = {}
         self._released = False
 
     @property
@@ -74,18 +77,25 @@ class GLColour:
                 self.prog[name].value = value
 
     def _release_targets(self) -> None:
-        self.session.release_objects(self.fbo, self.src, self.dst)
+        for objs in self._targets.values():
+            self.session.release_objects(*objs)
+        self._targets.clear()
         self.src = self.dst = self.fbo = None
         self._size = None
 
-    def _targets(self, size: tuple[int, int], components: int) -> None:
-        if self._size != (size, components):
-            self._release_targets()
-            self.src = self.ctx.texture(size, components, dtype="f4")
-            self.src.filter = (moderngl.NEAREST, moderngl.NEAREST)
-            self.dst = self.ctx.texture(size, 4, dtype="f4" if self.output == "float" else "f1")
-            self.fbo = self.ctx.framebuffer([self.dst])
-            self._size = (size, components)
+    def _use_targets(self, size: tuple[int, int], components: int) -> None:
+        key = (size, components)
+        objs = self._targets.pop(key, None)
+        if objs is None:
+            while len(self._targets) >= TARGET_SIZES:  # the least recently used goes
+                self.session.release_objects(*self._targets.pop(next(iter(self._targets))))
+            src = self.ctx.texture(size, components, dtype="f4")
+            src.filter = (moderngl.NEAREST, moderngl.NEAREST)
+            dst = self.ctx.texture(size, 4, dtype="f4" if self.output == "float" else "f1")
+            objs = (self.ctx.framebuffer([dst]), src, dst)
+        self._targets[key] = objs
+        self.fbo, self.src, self.dst = objs
+        self._size = key
 
     def apply(self, lum: np.ndarray) -> np.ndarray:
         """(H, W, 3) float32 L -> (H, W, 3) display colour: float32 sRGB-encoded [0, 1]
@@ -98,7 +108,7 @@ class GLColour:
         h, w = lum.shape[:2]
         if lum.ndim != 3 or lum.shape[2] not in (3, 4):
             raise ValueError(f"expected an (H, W, 3) or (H, W, 4) page, got {lum.shape}")
-        self._targets((w, h), int(lum.shape[2]))
+        self._use_targets((w, h), int(lum.shape[2]))
         self._write_uniforms()
         self.src.write(np.ascontiguousarray(lum, np.float32))
         self.src.use(0)
@@ -125,7 +135,8 @@ class GLColour:
         if self._released:
             return
         self._released = True
-        self.session.release_objects(self.fbo, self.src, self.dst, self.vao, self.lut)
+        self._release_targets()
+        self.session.release_objects(self.vao, self.lut)
         self.vao = self.lut = None
         self.src = self.dst = self.fbo = None
 
