@@ -240,30 +240,31 @@ def ring_sources(covered: np.ndarray, rings: int) -> tuple[np.ndarray, np.ndarra
     dil[:-1, :] |= dil[1:, :].copy()
     idx = np.int32 if lev.size < 2**31 else np.int64
     ring = np.flatnonzero(dil.ravel() & (lev == _FAR)).astype(idx)
-    offs = [idx(dy * wp + dx) for dy, dx in _OFFSETS]
+    offs = np.array([dy * wp + dx for dy, dx in _OFFSETS], idx)
     src_of = np.empty(lev.size, idx)  # written for ring texels only
     targets, sources = [], []
     for d in range(1, rings + 1):
         if ring.size == 0:
             break
-        src = np.full(ring.size, -1, idx)
-        for o in offs:
-            nb = ring + o
-            ok = lev[nb] == d - 1
-            ok &= src < 0
-            src[ok] = nb[ok] if d == 1 else src_of[nb[ok]]
+        # the 8 neighbours of every ring texel at once (n, 8); its source comes from the
+        # first one in _OFFSETS order at level d - 1 (every ring-d texel has one)
+        nb = ring[:, None] + offs
+        lv = np.take(lev, nb)
+        pick = np.take(nb, _first_true8(lv == d - 1) + _row_starts(ring.size, idx))
+        src = pick if d == 1 else np.take(src_of, pick)
         lev[ring] = d
         targets.append(ring)
         sources.append(src)
         if d < rings:
             src_of[ring] = src
-            cand = np.concatenate([ring + o for o in offs])
-            cand = cand[lev[cand] == _FAR]
-            # distinct candidates: src_of is scratch at unreached texels; whichever
-            # duplicate's position lands last, each texel is kept exactly once
-            n = np.arange(cand.size, dtype=idx)
-            src_of[cand] = n
-            ring = np.sort(cand[src_of[cand] == n])
+            cand = nb[lv == _FAR]  # unreached neighbours (the ring itself is at d now)
+            cand = np.sort(cand[np.take(lev, cand) == _FAR])
+            # distinct candidates, in order (a sort and a neighbour compare: ~3x faster than
+            # deduplicating through scatters into a page-sized array)
+            keep = np.empty(cand.size, bool)
+            keep[:1] = True
+            np.not_equal(cand[1:], cand[:-1], out=keep[1:])
+            ring = cand[keep]
     t = np.concatenate(targets).astype(np.int64) if targets else np.zeros(0, np.int64)
     s = np.concatenate(sources).astype(np.int64) if sources else np.zeros(0, np.int64)
 
@@ -272,6 +273,20 @@ def ring_sources(covered: np.ndarray, rings: int) -> tuple[np.ndarray, np.ndarra
         return (y - 1) * ww + (x - 1)
 
     return unpad(t), unpad(s), level[1:-1, 1:-1] == _FAR
+
+
+def _first_true8(eq: np.ndarray) -> np.ndarray:
+    """(n,) index of the first True of each row of an (n, 8) C-contiguous bool array
+    (every row has one): each row read as one little-endian uint64, its lowest set bit
+    isolated (exactly representable in float64) and its exponent taken."""
+    v = eq.view(np.uint64).ravel()
+    low = (v & (~v + np.uint64(1))).astype(np.float64)
+    return (np.frexp(low)[1] - 1) >> 3
+
+
+def _row_starts(n: int, dtype) -> np.ndarray:
+    """0, 8, 16, ... (n,): flat index of each row of an (n, 8) array."""
+    return np.arange(0, 8 * n, 8, dtype=dtype)
 
 
 def _base_level(rings: int) -> int:

@@ -330,6 +330,19 @@ def test_fill_any_memory_order_same_bytes():
         assert out.tobytes() == want.tobytes()
 
 
+def test_first_true8_is_argmax_of_each_row():
+    """ring_sources' first-neighbour pick (a row of 8 bools read as one uint64) is the
+    index of each row's first True, every position and pattern."""
+    from gpubake.post import _first_true8
+
+    rng = np.random.default_rng(3)
+    eq = rng.uniform(size=(5000, 8)) < rng.uniform(0.05, 0.9, (5000, 1))
+    eq[np.arange(5000), rng.integers(0, 8, 5000)] = True  # at least one per row
+    eq[:8] = np.eye(8, dtype=bool)[::-1]  # a single True at each position
+    eq[8] = True
+    np.testing.assert_array_equal(_first_true8(eq), np.argmax(eq, axis=1))
+
+
 # -- downsample_box -------------------------------------------------------------
 
 
