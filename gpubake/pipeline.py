@@ -104,62 +104,29 @@ def face_texel_area(layout: Layout) -> np.ndarray:
     return world_area_per_texel(None, layout)[layout.face_chart]
 
 
-#: rows of a page per statistics block: 32 x 2048 texels keep the block's gather, Y,
-#: log and sums in cache (a whole page's float64 temporaries are ~170 MB; ~3x slower
-#: in the bake's pass 1, where llvmpipe's threads share the cores)
-STATS_BLOCK_ROWS = 32
-
-
-def page_value_blocks(lum: np.ndarray, owner: np.ndarray, face_area: np.ndarray,
-                      primaries: str, rows: int = STATS_BLOCK_ROWS):
-    """:func:`page_values` of successive blocks of ``rows`` rows (blocks without a
-    covered texel are left out): yields ``(y, w)``; concatenated, they are
-    :func:`page_values` bit for bit. The statistics add them block by block (their sums
-    then go in this fixed order)."""
-    from .colour import y_weights
-
-    w3 = tuple(np.float64(v) for v in y_weights(primaries))
-    # the covered texels are gathered as whole RGBA rows when L is the RGB view of a page
-    # store's (H, W, 4) array
-    src = np.asarray(lum)
-    base = src.base
-    if (isinstance(base, np.ndarray) and base.shape == src.shape[:2] + (4,)
-            and base.dtype == src.dtype and base.flags.c_contiguous
-            and src.ctypes.data == base.ctypes.data and src.strides == base.strides):
-        src = base
-    h = src.shape[0]
-    for r0 in range(0, h, max(1, int(rows))):
-        o = owner[r0:r0 + rows].ravel()
-        idx = np.flatnonzero(o >= 0)
-        if not idx.size:
-            continue
-        blk = src[r0:r0 + rows]
-        px = np.take(blk.reshape(-1, blk.shape[2]), idx, axis=0)
-        # float64 products of the float32 channels with float64 weights, summed in order
-        y = px[:, 0] * w3[0]
-        y += px[:, 1] * w3[1]
-        y += px[:, 2] * w3[2]
-        yield y, np.take(face_area, np.take(o, idx))
-
-
 def page_values(lum: np.ndarray, owner: np.ndarray, face_area: np.ndarray,
                 primaries: str) -> tuple[np.ndarray, np.ndarray]:
     """Compact statistics input of one page: ``(y, w)``, (n,) float64 CIE Y
     (:func:`gpubake.colour.luminance` in float64) and world area of its n covered
-    texels, row-major.  lum (H, W, 3) float32 (or the RGB view of an (H, W, 4) page
-    store array), owner (H, W) int32 (-1 uncovered)."""
-    blocks = list(page_value_blocks(lum, owner, face_area, primaries, rows=len(owner)))
-    if not blocks:
-        return np.zeros(0), np.zeros(0)
-    return blocks[0]
+    texels, row-major.  lum (H, W, 3) float32, owner (H, W) int32 (-1 uncovered)."""
+    from .colour import y_weights
 
-
-def add_page_stats(add, lum: np.ndarray, owner: np.ndarray, face_area: np.ndarray,
-                   primaries: str) -> None:
-    """``add(y, w)`` (a StatsAccumulator's ``add_values`` or ``add_histogram_values``)
-    over the page's blocks (:func:`page_value_blocks`)."""
-    for y, w in page_value_blocks(lum, owner, face_area, primaries):
-        add(y, w)
+    o = owner.ravel()
+    idx = np.flatnonzero(o >= 0)
+    wr, wg, wb = y_weights(primaries)
+    # the covered texels first (whole RGBA rows when L is a page store's array), then
+    # float64 products of the float32 channels with float64 weights, summed in order
+    base = lum.base
+    if (isinstance(base, np.ndarray) and base.shape == lum.shape[:2] + (4,)
+            and base.dtype == lum.dtype and base.flags.c_contiguous
+            and lum.ctypes.data == base.ctypes.data and lum.strides == base.strides):
+        rows = np.take(base.reshape(-1, 4), idx, axis=0)
+    else:
+        rows = np.take(np.asarray(lum).reshape(-1, lum.shape[2]), idx, axis=0)
+    y = rows[:, 0] * np.float64(wr)
+    y += rows[:, 1] * np.float64(wg)
+    y += rows[:, 2] * np.float64(wb)
+    return y, np.take(face_area, np.take(o, idx))
 
 
 def export_mesh(scene: Scene, layout: Layout, page_files: tuple[str, ...]) -> ExportMesh:
@@ -339,8 +306,7 @@ def _pass_histogram(layout, store: PageStore, stats_acc, opts: BakeOptions, tabl
         face_area = face_texel_area(layout)
         for p in range(layout.page_count):
             lum, owner = store.get(p)
-            add_page_stats(stats_acc.add_histogram_values, lum, owner, face_area,
-                           opts.primaries)
+            stats_acc.add_histogram_values(*page_values(lum, owner, face_area, opts.primaries))
     return stats_acc.result(histogram=histogram)
 
 
@@ -496,8 +462,8 @@ def _bake_pages(scene, layout, bake_page, store: PageStore, progress, check=None
         # statistics and storing of page p, on a worker thread while page p + 1 is drawn;
         # one worker, pages in order: the float sums are deterministic
         if stats_acc is not None:
-            add_page_stats(stats_acc.add_values, page.luminance, page.owner, face_area,
-                           stats_acc.primaries)
+            stats_acc.add_values(*page_values(page.luminance, page.owner, face_area,
+                                              stats_acc.primaries))
         if charts_kept is not None:
             charts_kept.put(p, page.luminance, page.owner)
         store.put(p, page)

@@ -447,39 +447,3 @@ def test_page_values_are_the_direct_float64_products(view):
     cov = owner >= 0
     assert y.tobytes() == full[cov].tobytes()
     assert w.tobytes() == area[owner[cov]].tobytes()
-
-
-def test_page_stats_in_blocks_are_the_page_values():
-    """Pass 1's statistics go block by block (32 rows): the blocks concatenated are
-    page_values bit for bit (empty blocks left out), and the accumulated statistics
-    equal the whole page's (counts, area's terms, min and max exactly; the log sum to
-    float64 rounding of a different summation order)."""
-    from gpubake.colour import StatsAccumulator
-    from gpubake.pipeline import add_page_stats, page_value_blocks, page_values
-
-    rng = np.random.default_rng(8)
-    h, w = 150, 64
-    owner = np.where(rng.uniform(size=(h, w)) < 0.6, rng.integers(0, 30, (h, w)), -1)
-    owner = owner.astype(np.int32)
-    owner[40:100] = -1  # whole blocks without a covered texel
-    rgba = np.exp(rng.uniform(-5, 8, (h, w, 4))).astype(np.float32)
-    rgba[rng.uniform(size=(h, w)) < 0.05, :3] = 0.0  # zero luminance texels
-    rgba[:, :, 3] = owner.view(np.float32)
-    area = rng.uniform(0.1, 2.0, 30)
-    for lum in (rgba[:, :, :3], np.ascontiguousarray(rgba[:, :, :3])):
-        y, wt = page_values(lum, owner, area, "rec709")
-        for rows in (1, 7, 32, 150, 1000):
-            blocks = list(page_value_blocks(lum, owner, area, "rec709", rows=rows))
-            assert all(b[0].size for b in blocks)
-            assert np.concatenate([b[0] for b in blocks]).tobytes() == y.tobytes()
-            assert np.concatenate([b[1] for b in blocks]).tobytes() == wt.tobytes()
-        whole, blocked = StatsAccumulator(), StatsAccumulator()
-        whole.add_values(y, wt)
-        add_page_stats(blocked.add_values, lum, owner, area, "rec709")
-        assert (blocked.texels, blocked.zero_texels, blocked.y_min, blocked.y_max) == (
-            whole.texels, whole.zero_texels, whole.y_min, whole.y_max)
-        assert blocked.area == pytest.approx(whole.area, rel=1e-13)
-        assert blocked._logsum == pytest.approx(whole._logsum, rel=1e-12)
-    empty = np.full((4, 4), -1, np.int32)
-    y0, w0 = page_values(np.zeros((4, 4, 3), np.float32), empty, area, "rec709")
-    assert y0.size == 0 and w0.size == 0
