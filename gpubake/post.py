@@ -229,17 +229,25 @@ def ring_sources(covered: np.ndarray, rings: int) -> tuple[np.ndarray, np.ndarra
     hh, ww = covered.shape
     wp = ww + 2  # a one-texel frame: neighbours never leave the array
     level = np.full((hh + 2, wp), _BORDER, np.uint8)
-    level[1:-1, 1:-1] = np.where(covered, 0, _FAR)
+    inner = level[1:-1, 1:-1]
+    inner[...] = _FAR  # (np.where(covered, 0, _FAR) makes an int64 page first)
+    inner[covered] = 0
     lev = level.ravel()
-    # ring 1: uncovered texels with a covered 8-neighbour (separable 3x3 dilation)
-    dil = np.zeros((hh + 2, wp), bool)
-    dil[1:-1, 1:-1] = covered
-    dil[:, 1:] |= dil[:, :-1].copy()
-    dil[:, :-1] |= dil[:, 1:].copy()
-    dil[1:, :] |= dil[:-1, :].copy()
-    dil[:-1, :] |= dil[1:, :].copy()
+    # ring 1: uncovered texels with a covered 8-neighbour (separable 3x3 dilation, each
+    # direction read from the previous array: no overlapping in-place copies)
+    c = np.zeros((hh + 2, wp), bool)
+    c[1:-1, 1:-1] = covered
+    h = c.copy()
+    h[:, 1:] |= c[:, :-1]
+    h[:, :-1] |= c[:, 1:]
+    dil = h.copy()
+    dil[1:] |= h[:-1]
+    dil[:-1] |= h[1:]
+    dil &= ~c
+    dil[0] = dil[-1] = False  # the frame is never a ring texel
+    dil[:, 0] = dil[:, -1] = False
     idx = np.int32 if lev.size < 2**31 else np.int64
-    ring = np.flatnonzero(dil.ravel() & (lev == _FAR)).astype(idx)
+    ring = np.flatnonzero(dil.ravel()).astype(idx)
     offs = np.array([dy * wp + dx for dy, dx in _OFFSETS], idx)
     src_of = np.empty(lev.size, idx)  # written for ring texels only
     targets, sources = [], []

@@ -93,7 +93,9 @@ def encode_rows(q: np.ndarray, decimals: int = 0, sep: str = " ", end: str = "\n
     character each). Exact (integer arithmetic) and compact: no leading or
     trailing zeros, no trailing point, no ``-0`` (``1250, 3 -> "1.25"``,
     ``-2000, 3 -> "-2"``, ``5, 2 -> "0.05"``). Vectorised: the characters are
-    laid out at fixed width, then the unwanted ones are masked out.
+    laid out at fixed width (uint8), then the unwanted ones are masked out. Digits
+    come from repeated division by the scalar 10 (NumPy divides by a scalar with
+    libdivide, ~5x faster than by a broadcast array of powers of ten).
     """
     if len(sep) != 1 or len(end) != 1:
         raise ValueError("sep and end must be single characters")
@@ -107,31 +109,43 @@ def encode_rows(q: np.ndarray, decimals: int = 0, sep: str = " ", end: str = "\n
     neg = v < 0
     a = np.abs(v)
     d = int(decimals)
-    scale = np.int64(10) ** d
-    ip, fp = a // scale, a % scale
-    n_int = max(1, len(str(int(ip.max()))))
-    p_int = np.int64(10) ** np.arange(n_int - 1, -1, -1, dtype=np.int64)  # 10^(K-1) .. 1
-    digits_int = (ip[:, None] // p_int[None, :]) % 10
-    ndig = 1 + (ip[:, None] >= p_int[None, :-1]).sum(axis=1) if n_int > 1 else np.ones_like(ip)
-    keep_int = np.arange(n_int)[None, :] >= (n_int - ndig)[:, None]
-    cols = [np.where(neg, ord("-"), 0)[:, None], digits_int + ord("0")]
-    keeps = [neg[:, None], keep_int]
     if d > 0:
-        p_fr = np.int64(10) ** np.arange(d - 1, -1, -1, dtype=np.int64)
-        digits_fr = (fp[:, None] // p_fr[None, :]) % 10
-        # trailing zeros: fp divisible by 10^c, c = 1..d
-        tz = fp[:, None] % (np.int64(10) ** np.arange(1, d + 1, dtype=np.int64))[None, :] == 0
-        nfrac = d - tz.sum(axis=1)
-        keep_fr = np.arange(d)[None, :] < nfrac[:, None]
-        cols += [np.full((v.size, 1), ord(".")), digits_fr + ord("0")]
-        keeps += [(nfrac > 0)[:, None], keep_fr]
-    seps = np.full((n, k), ord(sep))
-    seps[:, -1] = ord(end)
-    cols.append(seps.reshape(-1, 1))
-    keeps.append(np.ones((v.size, 1), bool))
-    chars = np.concatenate(cols, axis=1).astype(np.uint8)
-    mask = np.concatenate(keeps, axis=1)
-    return chars[mask].tobytes().decode("ascii")
+        ip = a // (10 ** d)
+        fp = a - ip * (10 ** d)
+    else:
+        ip, fp = a, None
+    n_int = max(1, len(str(int(ip.max()))))
+    width = 1 + n_int + (1 + d if d > 0 else 0) + 1
+    chars = np.empty((v.size, width), np.uint8)
+    keep = np.empty((v.size, width), bool)
+    chars[:, 0] = ord("-")
+    keep[:, 0] = neg
+    t = ip  # integer digits, the units first (column 1 + j: place 10^(n_int - 1 - j))
+    for j in range(n_int - 1, -1, -1):
+        t10 = t // 10
+        chars[:, 1 + j] = t - t10 * 10
+        t = t10
+        keep[:, 1 + j] = ip >= 10 ** (n_int - 1 - j) if j < n_int - 1 else True
+    if d > 0:
+        chars[:, 1 + n_int] = ord(".")
+        nz = np.zeros(v.size, bool)  # a nonzero digit at this place or after it
+        t = fp
+        for j in range(d - 1, -1, -1):
+            t10 = t // 10
+            dig = t - t10 * 10
+            chars[:, 2 + n_int + j] = dig
+            nz |= dig != 0
+            keep[:, 2 + n_int + j] = nz
+            t = t10
+        keep[:, 1 + n_int] = nz
+    digits = chars[:, 1:1 + n_int]
+    digits += ord("0")
+    if d > 0:
+        chars[:, 2 + n_int:-1] += ord("0")
+    chars[:, -1] = ord(sep)
+    chars.reshape(n, k, width)[:, -1, -1] = ord(end)
+    keep[:, -1] = True
+    return chars[keep].tobytes().decode("ascii")
 
 
 def face_index_text(tris: np.ndarray) -> str:
