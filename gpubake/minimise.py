@@ -146,10 +146,10 @@ def _predict(d: np.ndarray, mask: np.ndarray, k: int) -> float:
     low = np.divide(sums, cnt[..., None], out=np.zeros_like(sums), where=cov[..., None])
     if not cov.all():
         low = fill_gutter(low.astype(np.float32), cov).astype(np.float64)
-    # bilinear lookup of the low-res chart at the full-res texel centres
-    jj, ii = np.nonzero(mask)
-    rec = _bilinear(low, (ii + 0.5) / k - 0.5, (jj + 0.5) / k - 0.5)
-    return float(np.abs(rec - d[jj, ii]).max(initial=0.0))
+    # bilinear lookup of the low-res chart at the full-res texel centres (the lookup
+    # positions depend on the column and the row alone: the separable form)
+    rec = _bilinear_grid(low, (np.arange(w) + 0.5) / k - 0.5, (np.arange(h) + 0.5) / k - 0.5)
+    return float(np.abs(rec - d)[mask].max(initial=0.0))
 
 
 def _bilinear(img: np.ndarray, fx: np.ndarray, fy: np.ndarray) -> np.ndarray:
@@ -164,6 +164,21 @@ def _bilinear(img: np.ndarray, fx: np.ndarray, fy: np.ndarray) -> np.ndarray:
     ty = np.clip(fy - y0, 0, 1)[:, None]
     return ((1 - ty) * ((1 - tx) * img[y0, x0] + tx * img[y0, x1])
             + ty * ((1 - tx) * img[y1, x0] + tx * img[y1, x1]))
+
+
+def _bilinear_grid(img: np.ndarray, fx: np.ndarray, fy: np.ndarray) -> np.ndarray:
+    """:func:`_bilinear` at every (fy[j], fx[i]) of a grid: (len(fy), len(fx), C), bit
+    for bit its values there (the same float64 operations in the same order: the
+    columns' two taps first, for every row of ``img``, then the rows')."""
+    h, w = img.shape[:2]
+    x0 = np.clip(np.floor(fx), 0, w - 1).astype(int)
+    y0 = np.clip(np.floor(fy), 0, h - 1).astype(int)
+    x1 = np.minimum(x0 + 1, w - 1)
+    y1 = np.minimum(y0 + 1, h - 1)
+    tx = np.clip(fx - x0, 0, 1)[None, :, None]
+    ty = np.clip(fy - y0, 0, 1)[:, None, None]
+    cols = (1 - tx) * img[:, x0] + tx * img[:, x1]  # (h, len(fx), C)
+    return (1 - ty) * cols[y0] + ty * cols[y1]
 
 
 def decide(layout: Layout, charts: Charts, texels: TexelsFn, display: DisplayFn,
@@ -232,7 +247,7 @@ def verify(full: Layout, final: Layout, charts: Charts, full_texels: TexelsFn,
         d_f = display(sub_f)
         d_n = display(fill_gutter(np.array(sub_n, np.float32), m_n, inplace=True)
                       if m_n.any() else sub_n)
-        jj, ii = np.nonzero(m_f)
+        ii, jj = np.arange(m_f.shape[1]), np.arange(m_f.shape[0])  # separable lookups
         if final.chart_constant[c]:
             big = max(float(charts.ext[c].max()), 1e-30)
             fx = 1.0 + (ii + 0.5) * 2.0 / big - 0.5
@@ -241,6 +256,6 @@ def verify(full: Layout, final: Layout, charts: Charts, full_texels: TexelsFn,
             s = float(final.chart_scale[c])
             fx = (ii + 0.5) * s - 0.5
             fy = (jj + 0.5) * s - 0.5
-        rec = _bilinear(d_n, fx, fy)
-        err[c] = float(np.abs(rec - d_f[jj, ii]).max())
+        rec = _bilinear_grid(d_n, fx, fy)
+        err[c] = float(np.abs(rec - d_f)[m_f].max())
     return err[final.chart_rep]

@@ -376,3 +376,24 @@ def test_chart_store_keeps_candidates_within_the_budget_and_reads_the_rest():
         if held is not None:  # close() lets the page last read go
             gc.collect()
             assert held() is None
+
+
+def test_bilinear_grid_is_the_pointwise_lookup_bit_for_bit():
+    """decide and verify look charts up on a grid (separable): every value is the
+    pointwise _bilinear's, bit for bit, for the lookups they make (block means at 1/k,
+    scaled charts, constant 4 x 4 blocks) and edges clamped on every side."""
+    rng = np.random.default_rng(0)
+    for _ in range(100):
+        h, w = rng.integers(1, 30, 2)
+        img = rng.normal(size=(h, w, 3)) * 10.0 ** rng.uniform(-3, 3)
+        big_h, big_w = rng.integers(1, 70, 2)
+        k, s = int(rng.choice([1, 2, 4, 8])), float(rng.uniform(0.01, 1.2))
+        ii, jj = np.arange(big_w), np.arange(big_h)
+        for fx, fy in (((ii + 0.5) / k - 0.5, (jj + 0.5) / k - 0.5),
+                       ((ii + 0.5) * s - 0.5, (jj + 0.5) * s - 0.5),
+                       (1.0 + (ii + 0.5) * 2.0 / max(big_w, big_h) - 0.5,
+                        1.0 + (jj + 0.5) * 2.0 / max(big_w, big_h) - 0.5)):
+            grid = minimise._bilinear_grid(img, fx, fy)
+            yy, xx = np.nonzero(np.ones((big_h, big_w), bool))
+            want = minimise._bilinear(img, fx[xx], fy[yy])
+            assert grid.reshape(-1, 3).tobytes() == want.tobytes()
