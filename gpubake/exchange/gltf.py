@@ -372,15 +372,18 @@ def place_primitive(data: dict[str, np.ndarray], tri: np.ndarray, m: np.ndarray
     float32; corners reordered so that NORMAL (when given) is the positive side."""
     p = data["POSITION"]
     pw = p @ m[:3, :3].T + m[:3, 3]
-    corners = pw[tri]  # (t,3,3)
     flip = np.zeros(tri.shape[0], dtype=bool)
     if np.linalg.det(m[:3, :3]) < 0:
         flip[:] = True  # a mirroring transform reverses the winding
     if "NORMAL" in data:
         nmat = np.linalg.inv(m[:3, :3]).T
         nw = data["NORMAL"] @ nmat.T
-        vn = nw[tri].sum(axis=1)
-        gn = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        # corner gathers with np.take (~2-3x faster than fancy indexing); the sums and
+        # the cross product written out are np.sum's and np.cross's own arithmetic
+        c0, c1, c2 = (np.take(pw, tri[:, k], axis=0) for k in range(3))
+        vn = np.take(nw, tri[:, 0], axis=0) + np.take(nw, tri[:, 1], axis=0)
+        vn += np.take(nw, tri[:, 2], axis=0)
+        gn = _cross(c1 - c0, c2 - c0)
         if flip.any():
             gn = -gn
         # faces whose winding disagrees with the normals are flipped:
@@ -390,14 +393,30 @@ def place_primitive(data: dict[str, np.ndarray], tri: np.ndarray, m: np.ndarray
     tri_o[flip] = tri[flip][:, [0, 2, 1]]
     t = tri_o.shape[0]
     zeros2 = np.zeros((t, 3, 2))
+
+    def corners(a: np.ndarray) -> np.ndarray:
+        return np.take(a, tri_o, axis=0)
+
     return {
-        "positions": pw[tri_o],
-        "uv0": data["TEXCOORD_0"][tri_o] if "TEXCOORD_0" in data else zeros2,
-        "uv1": data["TEXCOORD_1"][tri_o] if "TEXCOORD_1" in data else zeros2,
-        "e_pos": data["_ILLUMINANCE_POS"][tri_o].astype(np.float32),
-        "e_neg": (data["_ILLUMINANCE_NEG"][tri_o].astype(np.float32)
+        "positions": corners(pw),
+        "uv0": corners(data["TEXCOORD_0"]) if "TEXCOORD_0" in data else zeros2,
+        "uv1": corners(data["TEXCOORD_1"]) if "TEXCOORD_1" in data else zeros2,
+        "e_pos": corners(data["_ILLUMINANCE_POS"].astype(np.float32, copy=False)),
+        "e_neg": (corners(data["_ILLUMINANCE_NEG"].astype(np.float32, copy=False))
                   if "_ILLUMINANCE_NEG" in data else np.zeros((t, 3, 3), np.float32)),
     }
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """np.cross of (N, 3) arrays, written out (the same products and differences)."""
+    out = np.empty_like(a)
+    np.multiply(a[:, 1], b[:, 2], out=out[:, 0])
+    out[:, 0] -= a[:, 2] * b[:, 1]
+    np.multiply(a[:, 2], b[:, 0], out=out[:, 1])
+    out[:, 1] -= a[:, 0] * b[:, 2]
+    np.multiply(a[:, 0], b[:, 1], out=out[:, 2])
+    out[:, 2] -= a[:, 1] * b[:, 0]
+    return out
 
 
 def assemble_scene(path: str, pieces: list[dict[str, np.ndarray]], mesh_of: list[int],
@@ -416,7 +435,7 @@ def assemble_scene(path: str, pieces: list[dict[str, np.ndarray]], mesh_of: list
     uv1 = np.concatenate([p["uv1"] for p in pieces])
     e1 = positions[:, 1] - positions[:, 0]
     e2 = positions[:, 2] - positions[:, 0]
-    a3 = np.linalg.norm(np.cross(e1, e2), axis=1)
+    a3 = np.linalg.norm(_cross(e1, e2), axis=1)
     scale = np.maximum(np.linalg.norm(e1, axis=1), np.linalg.norm(e2, axis=1))
     deg3 = int(np.count_nonzero(a3 <= 1e-12 * scale * scale))
 
