@@ -190,6 +190,38 @@ def test_create_bake_release_cycles(gl_session, backend):
 
 
 @gl
+@gl
+@pytest.mark.parametrize("backend", ["egl", "osmesa"])
+def test_finish_without_the_gil_and_its_fallback(gl_session, backend, monkeypatch):
+    """GLSession.finish calls the backend's own glFinish through ctypes (the GIL released
+    while the draw completes); a backend whose entry point cannot be found falls back to
+    moderngl's finish instead of failing the bake."""
+    import ctypes
+
+    from gpubake.errors import GLUnavailableError
+    from gpubake.gl import context
+
+    faces = _faces()
+    want = _bake(gl_session, faces)
+    s = _session(backend)
+    try:
+        got = _bake(s, faces)  # bake_page calls finish() before its read-back
+        assert isinstance(s._finish, ctypes._CFuncPtr)
+        np.testing.assert_array_equal(got[0], want[0])
+        s._finish = None
+
+        def missing(*_a):
+            raise GLUnavailableError(f"{backend}: no glFinish entry point")
+
+        monkeypatch.setattr(context, "_gl_function", missing)
+        got = _bake(s, faces)
+        assert s._finish == s.ctx.finish
+        np.testing.assert_array_equal(got[0], want[0])
+        assert s.ctx.error == "GL_NO_ERROR"
+    finally:
+        s.release()
+
+
 @pytest.mark.parametrize("first,second", [("egl", "egl"), ("osmesa", "osmesa"),
                                           ("egl", "osmesa"), ("osmesa", "egl")])
 def test_two_sessions_at_once(gl_session, first, second):

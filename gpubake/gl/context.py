@@ -120,6 +120,15 @@ def _gl_function(ctx: moderngl.Context, backend: str, name: str):
         egl.eglGetProcAddress.restype = ctypes.c_void_p
         egl.eglGetProcAddress.argtypes = [ctypes.c_char_p]
         addr = egl.eglGetProcAddress(name.encode())
+        # an EGL without libglvnd and EGL_KHR_get_all_proc_addresses returns NULL for core
+        # functions: the symbol of the GL library itself then
+        for lib in ("libOpenGL.so.0", "libGL.so.1") if not addr else ():
+            try:
+                addr = ctypes.cast(getattr(ctypes.CDLL(lib), name), ctypes.c_void_p).value
+            except (OSError, AttributeError):
+                continue
+            if addr:
+                break
     if not addr:
         raise GLUnavailableError(f"{backend}: no {name} entry point")
     return ctypes.CFUNCTYPE(None)(addr)
@@ -255,7 +264,10 @@ class GLSession:
         thread the session is current on, right after drawing (it does not make the
         context current, so queued objects are collected where they were before)."""
         if self._finish is None:
-            self._finish = _gl_function(self._ctx, self.backend, "glFinish")
+            try:
+                self._finish = _gl_function(self._ctx, self.backend, "glFinish")
+            except (GLUnavailableError, OSError):
+                self._finish = self._ctx.finish  # moderngl's (holds the GIL), never none
         self._finish()
 
     def _became_current(self) -> None:
