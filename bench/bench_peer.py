@@ -29,7 +29,9 @@ call, margin = the layout's padding (``EXTEND``), ``--samples`` per texel.
 
 Timed, in the same run, ``--repeat`` times each (median):
 
-* gpubake: GL context + ``GLBaker`` (first run also compiles the shaders), the page bake
+* gpubake: setup = GL context + ``GLBaker`` (first run also compiles the shaders) +
+  ``GLBaker.reserve`` (the page render targets allocated and the textures uploaded: the
+  counterpart of Blender's bake images and textures in its scene build), the page bake
   (``GLBaker.bake_page`` on every page: upload, draw, read back RGBA32F) and the gutter
   fill (``post.fill_gutter``, the counterpart of Blender's margin);
 * Blender: building the scene (factory settings, mesh, attributes, images, materials),
@@ -312,6 +314,9 @@ def gpubake_pages(scene, layout, repeat: int) -> tuple[list, list, list[dict], s
         t = time.perf_counter()
         # the process's shared session: context and programs made on the first run only
         bake_page, rend = make_baker(scene, BakeOptions(), gl=shared_session())
+        # setup, as Blender's scene build (its bake images, its textures): the page
+        # render targets allocated and the textures uploaded before the first page
+        bake_page.__self__.reserve(layout.page_sizes)
         t_init = time.perf_counter() - t
         t_bake = t_fill = 0.0
         filled, covered = [], []
@@ -483,7 +488,8 @@ def tables(res: dict) -> str:
                      r["total"], r["bake_call"] / gl["bake_call"], r["total"] / gl["total"],
                      r["covered"], r["rel_mean"], r["rel_p99"], r["rel_max"]])
     out = head + "\n" + fmt_table(
-        ["baker", "runs", "setup s (GL context + baker / Blender scene build)",
+        ["baker", "runs",
+         "setup s (GL context, baker, page targets, textures / Blender scene build)",
          "bake s", "gutter fill s", "bake call s (bake + fill; Blender: margin inside)",
          "total s (setup + bake + fill / read back)", "bake call / gpubake",
          "total / gpubake", "covered texels", "rel. err mean", "rel. err p99",

@@ -377,3 +377,30 @@ def test_missing_context_skips_or_fails_in_ci(tmp_path):
         r = runs[name]
         assert r.returncode != 0 and "1 error" in r.stdout, (name, r.stdout + r.stderr)
         assert "simulated: no OpenGL here" in r.stdout
+
+
+@gl
+def test_reserve_allocates_what_the_first_page_would(gl_session):
+    """GLBaker.reserve: the render targets of the page sizes given (two at most) and
+    every texture exist before the first page; baking then reuses them and gives the
+    same page as a baker that did not reserve."""
+    from gpubake.gl.bake import GLBaker
+    from gpubake.stages import FaceData, Texture
+
+    faces = _faces(100, 32)
+    tex_faces = FaceData(faces.xy, faces.e_front, faces.e_back,
+                         np.random.default_rng(0).uniform(0, 1, (100, 3, 2)), faces.material)
+    mats = [Material("t", kd=0.5, texture=0)]
+    texs = [Texture("t", np.random.default_rng(1).uniform(0, 1, (4, 4, 3)).astype(np.float32))]
+    with GLBaker(gl_session, mats, texs) as plain:
+        want = plain.bake_page(0, (32, 32), tex_faces)
+        want_lum, want_owner = want.luminance.copy(), want.owner.copy()
+    with GLBaker(gl_session, mats, texs) as baker:
+        baker.reserve([(32, 32), (32, 32), (16, 32), (8, 8)])
+        assert list(baker._targets) == [(32, 32), (16, 32)] and set(baker._tex) == {0}
+        lum32, tex0 = baker._targets[(32, 32)][1], baker._tex[0]
+        got = baker.bake_page(0, (32, 32), tex_faces)
+        assert baker._lum is lum32 and baker._tex[0] is tex0
+        np.testing.assert_array_equal(got.luminance, want_lum)
+        np.testing.assert_array_equal(got.owner, want_owner)
+    assert gl_session.ctx.error == "GL_NO_ERROR"

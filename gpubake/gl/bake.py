@@ -118,6 +118,22 @@ class GLBaker:
             self._tex[index] = tex
         return tex
 
+    def reserve(self, sizes) -> None:
+        """Allocate ahead of the first page what baking allocates on first use: the
+        render targets of (up to :data:`TARGET_SIZES` of) the page ``sizes`` given, each
+        cleared once so its memory is mapped, and every texture uploaded (a benchmark
+        times this apart as setup, as a peer's scene build is)."""
+        if self._released:
+            raise GLSessionReleasedError("this GLBaker was released")
+        self.session.make_current()
+        for size in list(dict.fromkeys(tuple(int(v) for v in sz) for sz in sizes))[
+                :TARGET_SIZES]:
+            self._framebuffer(size).clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        for i in range(len(self.textures)):
+            self._texture(i)
+        self._material_table()
+        self.session.finish()
+
     def _release_targets(self) -> None:
         for objs in self._targets.values():
             self.session.release_objects(*objs)
