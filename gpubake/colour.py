@@ -482,12 +482,24 @@ def _reinhard_consts(stats: SceneStats, params: ReinhardParams) -> tuple[float, 
     return scale, (1.0 / (lwhite * lwhite) if lwhite > 0 else 0.0)
 
 
+def _reinhard_white(stats: SceneStats, params: ReinhardParams) -> float:
+    """The world luminance mapped to white (0: none, a black scene)."""
+    if stats.log_average <= 0:
+        return 0.0
+    return stats.y_max if params.white is None else float(params.white)
+
+
 def reinhard(Y, stats: SceneStats, params: ReinhardParams = ReinhardParams()) -> np.ndarray:
     scale, inv_w2 = _reinhard_consts(stats, params)
     lm = np.maximum(_y64(Y), 0.0) * scale
     with np.errstate(over="ignore", invalid="ignore"):
         yd = (lm / (1.0 + lm)) * (1.0 + lm * inv_w2)  # same order as tonemap.glsl
-    yd = np.where(np.isinf(lm), 1.0, yd)
+    # at and above the white luminance the curve is >= 1 (clipped to 1): exactly 1 there,
+    # so that rounding just above it (1 - 2^-53) cannot dip below its value at white (the
+    # GL twin's float32 result there is 255 in 8 bits either way)
+    white = _reinhard_white(stats, params)
+    top = np.isinf(lm) | ((_y64(Y) >= white) if white > 0 else False)
+    yd = np.where(top, 1.0, yd)
     return _out(yd, Y)
 
 

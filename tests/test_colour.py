@@ -435,3 +435,19 @@ def test_reinhard_drago_match_pfstmo(tmp_path, op, tool, delta):
 
 # --------------------------------------------------------------------------- GLSL twin
 
+
+
+def test_reinhard_is_exactly_one_from_the_white_point_on():
+    """Y at and above the white point (the scene's brightest Y) maps to exactly 1, never
+    to 1 - 2^-53 just past a Y below it that rounded to 1: the scene hypothesis found
+    (test_operators_monotonic_bounded_finite), probed at its top and one ulp apart."""
+    scene = [36942678.0, 660456225.0, 730394785.0, 730394848.0, 869326304.0,
+             999999999.9999999]
+    s = stats_of(grey(np.array(scene, np.float64)[None]))
+    curve = C.tone_curve("reinhard", s)
+    white = s.y_max
+    y = np.array([white, np.nextafter(white, np.inf), 1e9, 2e9, np.inf])
+    assert (np.asarray(curve(y), np.float64) == 1.0).all()
+    probe = np.sort(np.array(scene + [0.0, 1e9, np.nextafter(white, 0), 2e9]))
+    d = np.asarray(curve(probe), np.float64)
+    assert (np.diff(d) >= 0).all() and d[0] == 0.0 and d[-1] == 1.0
