@@ -1,0 +1,69 @@
+"""bench/bench_ab.py: the output comparison, and one alternated round of two commits on
+the room (the shaders restored, the worktrees removed)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "bench"))
+
+import bench_ab  # noqa: E402
+
+
+def test_same_outputs_ignores_the_report_and_sees_every_byte(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    for d, rep in ((a, "{}"), (b, '{"timings_s": 1}')):
+        d.mkdir()
+        (d / "atlas_000.png").write_bytes(b"\x89PNG same")
+        (d / "report.json").write_text(rep)
+    assert bench_ab.same_outputs(a, b)
+    (b / "atlas_000.png").write_bytes(b"\x89PNG sane")
+    assert not bench_ab.same_outputs(a, b)
+    (b / "atlas_000.png").write_bytes(b"\x89PNG same")
+    (b / "extra.wrl").write_text("#VRML V2.0 utf8\n")
+    assert not bench_ab.same_outputs(a, b)
+
+
+def _git(*args):
+    return subprocess.run(["git", "-C", str(ROOT), *args], capture_output=True, text=True)
+
+
+@pytest.mark.gl
+def test_one_round_of_head_against_itself(tmp_path):
+    if shutil.which("git") is None or _git("rev-parse", "HEAD").returncode != 0:
+        pytest.skip("not a git checkout")
+    if _git("status", "--porcelain", "--", "shaders").stdout.strip():
+        pytest.skip("shaders/ has uncommitted changes (bench_ab refuses them)")
+    before = _git("worktree", "list").stdout
+    out = tmp_path / "ab.json"
+    rc = bench_ab.main(["HEAD", "HEAD", "--scene", str(ROOT / "gpubake" / "data" / "room.glb"),
+                        "--rounds", "1", "--json", str(out), "--", "--format", "vrml"])
+    assert rc == 0
+    res = json.loads(out.read_text())
+    assert [r["which"] for r in res["bakes"]] == ["old", "new"]
+    assert res["bakes"][-1]["identical_to_old"] is True
+    assert all(r["wall"] > 0 and set(r["timings"]) == set(bench_ab.STAGES)
+               for r in res["bakes"])
+    assert _git("worktree", "list").stdout == before  # the worktrees are gone
+    assert not _git("status", "--porcelain", "--", "shaders").stdout.strip()
+
+
+def test_refuses_uncommitted_shaders(monkeypatch, capsys):
+    """The bakes set shaders/ to each commit's: local changes there would be lost."""
+    calls = []
+
+    def fake_git(*args):
+        calls.append(args)
+        return " M shaders/bake.frag" if args[0] == "status" else ""
+
+    monkeypatch.setattr(bench_ab, "git", fake_git)
+    assert bench_ab.main(["HEAD~1", "HEAD"]) == 2
+    assert "uncommitted" in capsys.readouterr().err
+    assert [c[0] for c in calls] == ["status"]  # nothing checked out, no worktree made
