@@ -5,25 +5,33 @@
 // g_uvbase is the face's whole-pixel base, already reduced by whole periods on the CPU
 // (gpubake.gl.bake.texture_pixel_coords: into [0, n) under REPEAT, [0, 2n) under
 // MIRRORED_REPEAT, clipped near [0, n) under CLAMP_TO_EDGE), so the indices here are
-// small and non-negative. The modulo is computed with a double division, not GLSL's
-// integer `%`: llvmpipe has no SIMD integer division and runs `%` lane by lane, which
-// made the texture lookup 40 % of a textured page's draw (BENCHMARKS.md, section 10).
+// small and non-negative. llvmpipe has no SIMD integer division (GLSL's `%` runs lane
+// by lane) and a double division is dear too, so the modulo takes its quotient from a
+// float multiply where that is exact, and each axis is wrapped once: the second index
+// (i + 1) follows from the first (BENCHMARKS.md, section 10).
 
-// i mod n in [0, n) for any int i: the quotient in double (exact for |i| < 2^31 and
-// n < 2^22 when the division is correctly rounded), then one correction step either way
-// for implementations whose double division is not
+// i mod n in [0, n) for any int i. For 0 <= i < 2^22 the float quotient i * fl(1/n)
+// is within 2^-23 (i / n) < 0.5 of i / n, so its truncation is floor(i / n) or one off
+// and the one correction step either way below makes it exact; other i (far texture
+// coordinates) take the quotient from a double division (exact for |i| < 2^31 when it
+// is correctly rounded, one step off otherwise, corrected the same way).
 int pmod(int i, int n) {
-    int m = i - n * int(floor(double(i) / double(n)));
+    int q = (i >= 0 && i < 4194304) ? int(float(i) * (1.0 / float(n)))
+                                    : int(floor(double(i) / double(n)));
+    int m = i - n * q;
     return m < 0 ? m + n : (m >= n ? m - n : m);
 }
 
-int wrap_index(int i, int n, int mode) {
-    if (mode == 33071) return clamp(i, 0, n - 1);          // CLAMP_TO_EDGE
-    if (mode == 33648) {                                    // MIRRORED_REPEAT
+// The wrapped indices of i and i + 1 along an axis of n texels (GL wrap enum mode).
+ivec2 wrap_pair(int i, int n, int mode) {
+    if (mode == 33071) return clamp(ivec2(i, i + 1), 0, n - 1);  // CLAMP_TO_EDGE
+    if (mode == 33648) {                                          // MIRRORED_REPEAT
         int m = pmod(i, 2 * n);
-        return m < n ? m : 2 * n - 1 - m;
+        ivec2 mm = ivec2(m, m + 1 == 2 * n ? 0 : m + 1);
+        return ivec2(mm.x < n ? mm.x : 2 * n - 1 - mm.x, mm.y < n ? mm.y : 2 * n - 1 - mm.y);
     }
-    return pmod(i, n);                                      // REPEAT
+    int m = pmod(i, n);                                           // REPEAT
+    return ivec2(m, m + 1 == n ? 0 : m + 1);
 }
 
 vec3 sample_bilinear(dvec2 x) {
@@ -31,11 +39,10 @@ vec3 sample_bilinear(dvec2 x) {
     dvec2 f0 = floor(x);
     vec2 f = vec2(x - f0);
     ivec2 i0 = ivec2(f0) + g_uvbase;
-    int xa = wrap_index(i0.x, size.x, u_wrap.x), xb = wrap_index(i0.x + 1, size.x, u_wrap.x);
-    int ya = wrap_index(i0.y, size.y, u_wrap.y), yb = wrap_index(i0.y + 1, size.y, u_wrap.y);
-    vec3 t00 = texelFetch(u_tex, ivec2(xa, ya), 0).rgb;
-    vec3 t10 = texelFetch(u_tex, ivec2(xb, ya), 0).rgb;
-    vec3 t01 = texelFetch(u_tex, ivec2(xa, yb), 0).rgb;
-    vec3 t11 = texelFetch(u_tex, ivec2(xb, yb), 0).rgb;
+    ivec2 xs = wrap_pair(i0.x, size.x, u_wrap.x), ys = wrap_pair(i0.y, size.y, u_wrap.y);
+    vec3 t00 = texelFetch(u_tex, ivec2(xs.x, ys.x), 0).rgb;
+    vec3 t10 = texelFetch(u_tex, ivec2(xs.y, ys.x), 0).rgb;
+    vec3 t01 = texelFetch(u_tex, ivec2(xs.x, ys.y), 0).rgb;
+    vec3 t11 = texelFetch(u_tex, ivec2(xs.y, ys.y), 0).rgb;
     return mix(mix(t00, t10, f.x), mix(t01, t11, f.x), f.y);
 }

@@ -1,0 +1,94 @@
+"""shaders/texture.glsl's integer wrap arithmetic, run on the GL and compared with
+Python's: ``pmod`` (float quotient below 2^22, double quotient beyond, one correction
+step) and ``wrap_pair`` (the indices of i and i + 1 under each glTF wrap mode)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gpubake.gl.programs import _with_defines, shader_source
+from gpubake.stages import CLAMP_TO_EDGE, MIRRORED_REPEAT, REPEAT
+
+pytestmark = pytest.mark.gl
+
+# texture.glsl refers to the bake's texture inputs (sample_bilinear); declared here
+_FRAG = """
+uniform sampler2D u_tex;
+uniform ivec2 u_wrap;
+ivec2 g_uvbase;
+uniform isampler2D u_cases;  // (i, n, mode) per texel of one row
+layout(location = 0) out ivec2 o_pair;
+#include "texture.glsl"
+void main() {
+    g_uvbase = ivec2(0);
+    ivec3 c = texelFetch(u_cases, ivec2(gl_FragCoord.xy), 0).xyz;
+    o_pair = wrap_pair(c.x, c.y, c.z);
+}
+"""
+
+
+def _expected(i: int, n: int, mode: int) -> tuple[int, int]:
+    if mode == CLAMP_TO_EDGE:
+        return min(max(i, 0), n - 1), min(max(i + 1, 0), n - 1)
+    if mode == MIRRORED_REPEAT:
+        def mirror(j: int) -> int:
+            m = j % (2 * n)
+            return m if m < n else 2 * n - 1 - m
+        return mirror(i), mirror(i + 1)
+    return i % n, (i + 1) % n
+
+
+def _cases() -> list[tuple[int, int, int]]:
+    rng = np.random.default_rng(5)
+    # 41, 61, 109: fl(1/n) < 1/n and n * fl(1/n) rounds below 1 (the step is needed)
+    sizes = [1, 2, 3, 5, 7, 10, 41, 61, 109, 255, 256, 280, 384, 1000, 4095, 4096, 16384]
+    out = []
+    for n in sizes:
+        ii = {0, 1, 2, n - 1, n, n + 1, 2 * n - 1, 2 * n, 2 * n + 1,
+              2 ** 22 - 1, 2 ** 22, 2 ** 22 + 1, 2 ** 24 - 1, 2 ** 24 + 1, 2 ** 31 - 2,
+              -1, -n, -n - 1, -(2 ** 31) + 1}
+        # multiples of n and their neighbours near the float path's end: where the float
+        # quotient k (1 - eps) truncates to k - 1 (fl(1/n) < 1/n) and the step corrects it
+        for k in (2 ** 22 // n - 1, 2 ** 22 // n, 2 ** 21 // n, 12345 % (2 ** 22 // n + 1)):
+            ii |= {k * n - 1, k * n, k * n + 1}
+        ii |= set(int(v) for v in rng.integers(0, 2 ** 22, 40))
+        ii |= set(int(v) for v in rng.integers(-(2 ** 31) + 1, 2 ** 31 - 2, 20))
+        for i in sorted(ii):
+            if -(2 ** 31) < i < 2 ** 31 - 1:
+                out.extend((i, n, m) for m in (REPEAT, MIRRORED_REPEAT, CLAMP_TO_EDGE))
+    return out
+
+
+def test_wrap_pair_matches_python(ctx, gl_session):
+    import moderngl
+
+    cases = np.array(_cases(), np.int32)
+    width = 1024
+    rows = -(-len(cases) // width)
+    data = np.zeros((rows * width, 3), np.int32)
+    data[: len(cases)] = cases
+    data[len(cases):] = (0, 1, REPEAT)
+    prog = ctx.program(
+        vertex_shader=_with_defines(shader_source("fullscreen.vert"), {}),
+        fragment_shader=_with_defines(_FRAG.replace('#include "texture.glsl"',
+                                                    shader_source("texture.glsl")), {}))
+    tex = ctx.texture((width, rows), 3, data.tobytes(), dtype="i4")
+    tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+    out = ctx.texture((width, rows), 2, dtype="i4")
+    fbo = ctx.framebuffer([out])
+    vao = ctx.vertex_array(prog, [])
+    try:
+        fbo.use()
+        fbo.viewport = (0, 0, width, rows)
+        ctx.disable(moderngl.DEPTH_TEST)
+        tex.use(0)
+        prog["u_cases"].value = 0
+        vao.render(moderngl.TRIANGLES, vertices=3)
+        got = np.frombuffer(out.read(), np.int32).reshape(-1, 2)[: len(cases)]
+    finally:
+        for obj in (vao, fbo, out, tex, prog):
+            obj.release()
+    want = np.array([_expected(int(i), int(n), int(m)) for i, n, m in cases], np.int32)
+    bad = np.flatnonzero((got != want).any(axis=1))
+    assert bad.size == 0, [(tuple(cases[k]), tuple(got[k]), tuple(want[k])) for k in bad[:10]]
