@@ -1,0 +1,175 @@
+"""Versions of one bake shader file timed page by page in one process, interleaved (A/B).
+
+    python bench/bench_shader_ab.py FILE@REV FILE@REV [...] [--scene SCENE.glb]
+                                    [--pages 0,16,32] [--repeat 5] [--json F]
+
+FILE is a file under ``shaders/`` (``bake.frag``, ``texture.glsl``, ``bake.geom``, ...),
+REV a git revision (``HEAD``, ``072977c``) or ``work`` (the checkout's file as it is),
+or ``FILE=PATH`` for any file. For each version: a GLSession of its own whose programs
+are compiled with that version in place of the file (the other shader files as in the
+checkout), a ``GLBaker``, and one warm-up bake of every chosen page. Then ``--repeat``
+rounds of every version's ``bake_page`` on every page, versions alternated within each
+round (this machine's speed drifts over minutes: end-to-end A/B of one shader change is
+lost in it, BENCHMARKS.md section 10). Printed: the median per page and version, the
+total of the medians and its ratio to the first version, and whether every version's
+pages (the RGBA32F luminance and the owner map) are bit-identical to the first's.
+
+Default scene: the 1M hall building (as bench_ab.py); default pages: every 16th.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+
+def version_text(spec: str) -> tuple[str, str, str]:
+    """``FILE@REV`` / ``FILE=PATH`` -> (label, shader file name, its text)."""
+    if "=" in spec:
+        name, path = spec.split("=", 1)
+        return spec, name, Path(path).read_text()
+    name, _, rev = spec.partition("@")
+    rev = rev or "work"
+    if rev == "work":
+        return spec, name, (ROOT / "shaders" / name).read_text()
+    text = subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:shaders/{name}"],
+                          check=True, capture_output=True, text=True).stdout
+    return spec, name, text
+
+
+def _patched_source(name: str, text: str):
+    from gpubake.gl import programs
+
+    orig = programs.shader_source
+
+    def source(n: str) -> str:
+        return programs.expand_includes(text) if n == name else orig(n)
+    return orig, source
+
+
+def run(specs: list[str], scene_path: Path, pages: list[int] | None, repeat: int) -> dict:
+    from gpubake.exchange.gltf import load_gltf
+    from gpubake.gl import programs
+    from gpubake.gl.bake import GLBaker
+    from gpubake.gl.session import GLSession
+    from gpubake.layout import make_charts, pack_charts, page_inputs
+    from gpubake.options import BakeOptions
+
+    scene = load_gltf(scene_path)
+    opts = BakeOptions()
+    layout = pack_charts(scene, make_charts(scene, opts.layout), opts.layout)
+    pages = list(range(0, layout.page_count, 16)) if pages is None else pages
+    inps = {p: page_inputs(scene, layout, p) for p in pages}
+    sizes = {p: tuple(int(v) for v in layout.page_sizes[p]) for p in pages}
+    versions = []
+    try:
+        for spec in specs:
+            label, name, text = version_text(spec)
+            orig, source = _patched_source(name, text)
+            programs.shader_source = source  # compiled below, on each page's warm-up
+            try:
+                gl = GLSession()
+                baker = GLBaker(gl, scene.materials, scene.textures)
+                digests = []
+                for p in pages:
+                    page = baker.bake_page(p, sizes[p], inps[p].faces, inps[p].first)
+                    h = hashlib.sha1(page.luminance.base.tobytes())
+                    h.update(page.owner.tobytes())
+                    digests.append(h.hexdigest())
+            finally:
+                programs.shader_source = orig
+            versions.append({"label": label, "gl": gl, "baker": baker, "digests": digests,
+                             "times": {p: [] for p in pages}})
+        for _ in range(repeat):
+            for v in versions:
+                v["gl"].make_current()
+                for p in pages:
+                    v["gl"].finish()
+                    t = time.perf_counter()
+                    v["baker"].bake_page(p, sizes[p], inps[p].faces, inps[p].first)
+                    v["times"][p].append(time.perf_counter() - t)
+    finally:
+        for v in versions:
+            v["gl"].make_current()
+            v["baker"].release()
+            v["gl"].release()
+    first = versions[0]
+    rows = []
+    for v in versions:
+        med = {p: statistics.median(v["times"][p]) for p in pages}
+        rows.append({"label": v["label"], "median_s": med, "total_s": sum(med.values()),
+                     "identical_to_first": v["digests"] == first["digests"]})
+    for r in rows:
+        r["ratio"] = r["total_s"] / rows[0]["total_s"]
+    return {"scene": str(scene_path), "pages": pages, "repeat": repeat,
+            "faces": {p: int(inps[p].faces.material.size) for p in pages}, "versions": rows}
+
+
+def table(res: dict) -> str:
+    vs = res["versions"]
+    out = ["| page | faces | " + " | ".join(f"`{v['label']}` s" for v in vs) + " |",
+           "|---|---|" + "---|" * len(vs)]
+    for p in res["pages"]:
+        p_key = p if p in vs[0]["median_s"] else str(p)
+        out.append(f"| {p} | {res['faces'][p_key]:,} | " + " | ".join(
+            f"{v['median_s'][p_key]:.3f}" for v in vs) + " |")
+    out.append("| **total** | | " + " | ".join(
+        f"**{v['total_s']:.3f}** ({v['ratio']:.3f}x)" for v in vs) + " |")
+    out.append("")
+    out.append("bit-identical to the first version: " + ", ".join(
+        f"`{v['label']}` {'yes' if v['identical_to_first'] else 'NO'}" for v in vs[1:]))
+    return "\n".join(out)
+
+
+def main(argv=None) -> int:
+    from bench_bake import machine, set_lp_threads
+
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("versions", nargs="+", help="FILE@REV, FILE@work or FILE=PATH")
+    ap.add_argument("--scene", type=Path)
+    ap.add_argument("--pages", help="comma-separated page indices (default: every 16th)")
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--json", type=Path)
+    a = ap.parse_args(argv)
+    if len(a.versions) < 2:
+        ap.error("give at least two versions")
+    names = {version_text(s)[1] for s in a.versions}
+    if len(names) != 1:
+        ap.error(f"the versions must be of one shader file, got {sorted(names)}")
+    print(f"LP_NUM_THREADS={set_lp_threads()}")
+    scene = a.scene
+    if scene is None:
+        from gpubake.scenegen import generate_halls
+
+        scene = Path(tempfile.gettempdir()) / "gpubake-bench" / "halls27_subdiv2.glb"
+        if not scene.exists():  # the file bench_ab.py bakes
+            scene.parent.mkdir(parents=True, exist_ok=True)
+            generate_halls(scene, halls=27, subdiv=2)
+    pages = [int(x) for x in a.pages.split(",")] if a.pages else None
+    res = run(a.versions, scene, pages, a.repeat)
+    res["machine"] = machine()
+    m = res["machine"]
+    print(f"{m.get('cpu')}, {m.get('cpus')} cores, LP_NUM_THREADS={m.get('LP_NUM_THREADS')}, "
+          f"load {m.get('loadavg')}, {m.get('date')}, gpubake {m.get('commit')}")
+    print(table(res))
+    if a.json:
+        a.json.write_text(json.dumps(res, indent=1, default=str))
+    return 0 if all(v["identical_to_first"] for v in res["versions"]) else 3
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(HERE))
+    raise SystemExit(main())

@@ -1,0 +1,54 @@
+"""bench/bench_shader_ab.py: versions of a shader file on the room, timed and compared
+bit for bit (a changed lookup is seen; the sessions are released)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "bench"))
+
+import bench_shader_ab  # noqa: E402
+
+ROOM = ROOT / "gpubake" / "data" / "room.glb"
+
+
+def test_version_specs(tmp_path):
+    label, name, text = bench_shader_ab.version_text("texture.glsl@work")
+    assert name == "texture.glsl" and text == (ROOT / "shaders" / "texture.glsl").read_text()
+    f = tmp_path / "t.glsl"
+    f.write_text("// x\n")
+    assert bench_shader_ab.version_text(f"texture.glsl={f}") == (
+        f"texture.glsl={f}", "texture.glsl", "// x\n")
+    if subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"],
+                      capture_output=True).returncode == 0:
+        assert "sample_bilinear" in bench_shader_ab.version_text("texture.glsl@HEAD")[2]
+
+
+def test_mixed_files_refused():
+    with pytest.raises(SystemExit):
+        bench_shader_ab.main(["texture.glsl@work", "bake.frag@work", "--scene", str(ROOM)])
+
+
+@pytest.mark.gl
+def test_same_and_changed_lookup_on_the_room(tmp_path, gl_session):
+    work = (ROOT / "shaders" / "texture.glsl").read_text()
+    # the neighbour index of REPEAT no longer wraps: a different page wherever a textured
+    # face reaches its texture's last column
+    bad = work.replace("return ivec2(m, m + 1 == n ? 0 : m + 1);", "return ivec2(m, m);")
+    assert bad != work
+    (tmp_path / "bad.glsl").write_text(bad)
+    out = tmp_path / "r.json"
+    rc = bench_shader_ab.main(["texture.glsl@work", "texture.glsl@work",
+                               f"texture.glsl={tmp_path / 'bad.glsl'}", "--scene", str(ROOM),
+                               "--pages", "0", "--repeat", "1", "--json", str(out)])
+    res = json.loads(out.read_text())
+    assert [v["identical_to_first"] for v in res["versions"]] == [True, True, False]
+    assert rc == 3
+    assert all(v["total_s"] > 0 for v in res["versions"])
+    gl_session.make_current()  # the bench's sessions are gone; the tests' is current again
