@@ -22,6 +22,7 @@ import filecmp
 import json
 import os
 import resource
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -43,6 +44,12 @@ def same_outputs(a: Path, b: Path) -> bool:
     if names != sorted(p.name for p in b.iterdir() if p.name != "report.json"):
         return False
     return all(filecmp.cmp(a / n, b / n, shallow=False) for n in names)
+
+
+def median_wall(rows: list[dict], which: str) -> float:
+    """Median wall time of the ``which`` ("old" / "new") bakes (of an even count: the mean
+    of the two middle ones)."""
+    return statistics.median(r["wall"] for r in rows if r["which"] == which)
 
 
 def bake(tree: Path, scene: Path, out: Path, options: list[str]) -> dict:
@@ -112,8 +119,8 @@ def main(argv=None) -> int:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force",
                             str(tree)], capture_output=True)
     for k, rev in revs.items():
-        walls = sorted(r["wall"] for r in rows if r["which"] == k)
-        print(f"{k} {rev}: median wall {walls[len(walls) // 2]:.1f} s of {len(walls)}")
+        walls = [r["wall"] for r in rows if r["which"] == k]
+        print(f"{k} {rev}: median wall {median_wall(rows, k):.1f} s of {len(walls)}")
     if a.json:
         a.json.write_text(json.dumps({"scene": str(scene), "options": options,
                                       "commits": revs, "bakes": rows}, indent=1))

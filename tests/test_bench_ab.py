@@ -67,3 +67,10 @@ def test_refuses_uncommitted_shaders(monkeypatch, capsys):
     assert bench_ab.main(["HEAD~1", "HEAD"]) == 2
     assert "uncommitted" in capsys.readouterr().err
     assert [c[0] for c in calls] == ["status"]  # nothing checked out, no worktree made
+
+
+def test_median_wall_of_two_rounds_is_their_mean():
+    rows = [{"which": "old", "wall": 253.5}, {"which": "new", "wall": 238.8},
+            {"which": "old", "wall": 214.2}, {"which": "new", "wall": 244.2}]
+    assert bench_ab.median_wall(rows, "old") == pytest.approx(233.85)
+    assert bench_ab.median_wall(rows, "new") == pytest.approx(241.5)
