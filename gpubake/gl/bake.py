@@ -10,6 +10,7 @@ face wins and equal depths go to the lowest face index (shaders/bake.frag).
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Sequence
 
 import moderngl
@@ -60,6 +61,126 @@ def texture_pixel_coords(uv0: np.ndarray, size: tuple[int, int], wrap: tuple[int
     return local, base.astype(np.int32)
 
 
+#: cell size (texels) of the grid on which shrinkable_edges finds the faces near the border
+SHRINK_CELL = 8
+#: a face whose every point is farther than this from the border of the drawn faces has
+#: no band (> sqrt(2) / 2: a texel square touching the face then has its centre in a face)
+SHRINK_CLEARANCE = 0.75
+
+
+def shrinkable_edges(xy: np.ndarray) -> np.ndarray:
+    """Faces that need no conservative band: (F,) uint8, bits 0 - 2 (edge k: corner k ->
+    corner k + 1) all set for a face *deep* inside the faces drawn, 0 for the others
+    (xy: (F, 3, 2) float32 page coordinates, every face of the page, ring faces
+    included).
+
+    The border of the union U of the drawn faces (area clear of float32 rounding to 0,
+    see below) lies on their edges that are not *internal* -- shared by exactly two
+    drawn faces, in opposite directions, with one orientation: those two lie on either
+    side and cover a neighbourhood of the edge's inner points -- and on vertices (points,
+    by their float32 coordinates) that are not *interior*: every edge at them internal
+    and every face at them drawn with one orientation, a fan of positive winding that
+    covers a neighbourhood. A face is deep when the bounding boxes of those edges and
+    vertices keep out of its own box grown by SHRINK_CLEARANCE (checked on a grid of
+    SHRINK_CELL-texel cells, which only makes fewer faces deep): the grown box then
+    holds no border point, so it lies in U.
+
+    Why the band is then not needed: a texel square touching a deep face has its centre
+    within sqrt(2)/2 of it, so in U: inside some face, at ownership distance exactly 0.
+    Outside the deep face by more than float32 slack, the face's own fragment (distance
+    > 0) would lose to that face; on it or within SHRUNK_EPS (``bake.geom``) the fragment
+    is still drawn, so the depth test and its ties (a distance below the 24-bit depth's
+    step rounds to 0, then the first drawn face wins) see the same fragments as with the
+    band. The pages are bit-identical.
+
+    A face counts as drawn when its float64 area exceeds 2^-16 of the sum of the two
+    products' magnitudes (the geometry shader's float32 area is then never 0).
+    """
+    xy = np.asarray(xy, np.float32)
+    f = xy.shape[0]
+    out = np.zeros(f, np.uint8)
+    if f < 2:
+        return out
+    # vertices by their exact float32 coordinates (-0 made +0)
+    pts = np.ascontiguousarray((xy + np.float32(0.0)).reshape(-1, 2)).view(np.uint64).ravel()
+    _, vid = np.unique(pts, return_inverse=True)
+    vid = vid.reshape(f, 3).astype(np.int64)
+    nv = int(vid.max()) + 1
+    d1 = (xy[:, 1] - xy[:, 0]).astype(np.float64)
+    d2 = (xy[:, 2] - xy[:, 0]).astype(np.float64)
+    pa, pb = d1[:, 0] * d2[:, 1], d1[:, 1] * d2[:, 0]
+    a2 = pa - pb
+    drawn = (np.abs(a2) > 2.0 ** -16 * (np.abs(pa) + np.abs(pb))) & (
+        vid[:, 0] != vid[:, 1]) & (vid[:, 1] != vid[:, 2]) & (vid[:, 2] != vid[:, 0])
+    a = vid.ravel()
+    b = np.roll(vid, -1, axis=1).ravel()  # edge k: corner k -> k + 1
+    key = np.minimum(a, b) * nv + np.maximum(a, b)
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    start = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
+    count = np.diff(np.r_[start, ks.size])
+    face = np.arange(3 * f) // 3
+    pair = count == 2  # shared by exactly two faces: in opposite directions, both drawn
+    i0, i1 = order[start[pair]], order[start[pair] + 1]
+    ok = (a[i0] == b[i1]) & drawn[face[i0]] & drawn[face[i1]] & (
+        np.sign(a2[face[i0]]) == np.sign(a2[face[i1]]))
+    shared = np.zeros(start.size, bool)
+    shared[np.flatnonzero(pair)[ok]] = True
+    internal = np.empty(3 * f, bool)
+    internal[order] = np.repeat(shared, count)
+    bad = np.zeros(nv, bool)
+    bad[a[~internal]] = True
+    bad[b[~internal]] = True
+    bad[vid[~drawn].ravel()] = True
+    pos = np.zeros(nv, bool)
+    neg = np.zeros(nv, bool)
+    pos[vid[drawn & (a2 > 0)].ravel()] = True
+    neg[vid[drawn & (a2 < 0)].ravel()] = True
+    interior = ~(bad | (pos & neg))
+    if not (drawn & interior[vid].all(axis=1)).any():
+        return out  # every face touches the border
+    # the border candidates on a grid (a summed-area table of marked cells): the boxes of
+    # the drawn faces' edges that are not internal, and the vertices that are not interior
+    p = xy.reshape(-1, 2).astype(np.float64)
+    pb_ = np.roll(xy, -1, axis=1).reshape(-1, 2).astype(np.float64)
+    border = ~internal & np.repeat(drawn, 3)
+    corner = np.zeros(nv, np.int64)
+    corner[a] = np.arange(3 * f)  # a corner of each vertex
+    vpts = p[corner[~interior]]
+    blo = np.concatenate([np.minimum(p, pb_)[border], vpts])
+    bhi = np.concatenate([np.maximum(p, pb_)[border], vpts])
+    # face boxes (elementwise over the three corners: a reduction along a length-3 axis
+    # is slow in NumPy)
+    flo = np.minimum(np.minimum(xy[:, 0], xy[:, 1]), xy[:, 2]).astype(np.float64)
+    fhi = np.maximum(np.maximum(xy[:, 0], xy[:, 1]), xy[:, 2]).astype(np.float64)
+    flo -= SHRINK_CLEARANCE
+    fhi += SHRINK_CLEARANCE
+    origin = np.array([min(flo[:, k].min(), blo[:, k].min(initial=np.inf))
+                       for k in (0, 1)]) - SHRINK_CELL
+    top = np.array([max(fhi[:, k].max(), bhi[:, k].max(initial=-np.inf)) for k in (0, 1)])
+    nx, ny = (np.floor((top - origin) / SHRINK_CELL).astype(np.int64) + 2)
+
+    def cells(lo_, hi_):
+        return (np.floor((lo_ - origin) / SHRINK_CELL).astype(np.int64),
+                np.floor((hi_ - origin) / SHRINK_CELL).astype(np.int64))
+
+    c0, c1 = cells(blo, bhi)
+    diff = np.zeros((int(ny) + 1, int(nx) + 1), np.int64)
+    np.add.at(diff, (c0[:, 1], c0[:, 0]), 1)
+    np.add.at(diff, (c0[:, 1], c1[:, 0] + 1), -1)
+    np.add.at(diff, (c1[:, 1] + 1, c0[:, 0]), -1)
+    np.add.at(diff, (c1[:, 1] + 1, c1[:, 0] + 1), 1)
+    marked = diff.cumsum(0).cumsum(1) > 0
+    sat = np.zeros((marked.shape[0] + 1, marked.shape[1] + 1), np.int64)
+    sat[1:, 1:] = marked.cumsum(0).cumsum(1)
+    q0, q1 = cells(flo, fhi)
+    hits = (sat[q1[:, 1] + 1, q1[:, 0] + 1] - sat[q0[:, 1], q1[:, 0] + 1]
+            - sat[q1[:, 1] + 1, q0[:, 0]] + sat[q0[:, 1], q0[:, 0]])
+    deep = np.flatnonzero(drawn & (hits == 0))
+    out[deep] = 7
+    return out
+
+
 #: page sizes whose render targets a GLBaker (and a GLColour) keeps
 TARGET_SIZES = 2
 
@@ -100,6 +221,9 @@ class GLBaker:
         # 96 MB of attachments per page), the current ones in the attributes above
         self._targets: dict[tuple[int, int], tuple] = {}
         self._mats: moderngl.Texture | None = None
+        # shrinkable_edges of the pages drawn, by a digest of their face coordinates (the
+        # passes draw a page more than once: computed once)
+        self._shrink: dict[bytes, np.ndarray] = {}
         self._released = False
         self.draw_calls = 0
 
@@ -190,6 +314,14 @@ class GLBaker:
             self._mats.filter = (moderngl.NEAREST, moderngl.NEAREST)
         return self._mats
 
+    def _shrinkable(self, xy: np.ndarray) -> np.ndarray:
+        xy = np.ascontiguousarray(xy, np.float32)
+        key = hashlib.blake2b(xy.data, digest_size=16).digest() + xy.shape[0].to_bytes(8, "little")
+        flags = self._shrink.get(key)
+        if flags is None:
+            flags = self._shrink[key] = shrinkable_edges(xy)
+        return flags
+
     def bake_page(self, index: int, size: tuple[int, int], faces: FaceData,
                   first_face: int = 0) -> BakedPage:
         """Bake one page; face ids written to the owner map are ``first_face + i``.
@@ -218,6 +350,8 @@ class GLBaker:
         else:
             starts = ends = np.zeros(0, int)
         mtab = self._material_table()
+        # faces deep inside the page's faces: no conservative band
+        shrink = self._shrinkable(faces.xy)
         for lo, hi in zip(starts, ends):
             mat = self.materials[int(faces.material[lo])]
             defs = self.variant(mat)
@@ -240,6 +374,9 @@ class GLBaker:
                 fmt += ["2f8", "2i"]
             cols.append(np.repeat(faces.material[lo:hi].astype(np.int32), 3))
             names.append("in_mat")
+            fmt.append("1i")
+            cols.append(np.repeat(shrink[lo:hi].astype(np.int32), 3))
+            names.append("in_shrink")
             fmt.append("1i")
             vbo = ctx.buffer(_interleave(cols, fmt, n * 3))
             vao = ctx.vertex_array(prog, [(vbo, " ".join(fmt), *names)])
