@@ -18,6 +18,7 @@ layout(triangle_strip, max_vertices = 8) out;
 in vec2 v_xy[];
 in vec3 v_ep[];
 flat in int v_mat[];
+flat in int v_shrink[];  // bit e: edge e needs no band (the face's corners are interior vertices)
 #ifdef TRANSMISSIVE
 in vec3 v_en[];
 #endif
@@ -42,6 +43,12 @@ flat out int g_face;
 flat out int g_mat;
 
 const float COVER_EPS = 1.0 / 256.0;
+// the push of the edges of a face whose corners are interior vertices
+// (gpubake.gl.bake.shrinkable_edges): a texel centre outside it lies in or nearer to
+// another face, which owns it, so only the centres on the closed triangle need
+// fragments; 1/16 texel keeps them clear of the rasteriser's 1/256-texel vertex snapping
+// and float32 rounding
+const float SHRUNK_EPS = 1.0 / 16.0;
 // the offset triangle is used when each of its tips is within this many texels (per
 // axis) of its corner: corners of ~20 degrees and wider (its extra area then stays
 // small; llvmpipe's cost is per primitive more than per fragment: ~10 % faster bakes)
@@ -110,7 +117,9 @@ void main() {
     for (int e = 0; e < 3; ++e) {
         vec2 d = P[(e + 1) % 3] - P[e];
         N[e] = s * vec2(d.y, -d.x);  // outward normal (not normalised)
-        S[e] = (0.5 + COVER_EPS) * (abs(N[e].x) + abs(N[e].y));  // support of the square
+        // support of the texel square (or only SHRUNK_EPS for an edge without a band)
+        S[e] = (((v_shrink[0] >> e) & 1) != 0 ? SHRUNK_EPS : 0.5 + COVER_EPS)
+               * (abs(N[e].x) + abs(N[e].y));
         C[e] = S[e] + dot(N[e], P[e]);
     }
     // Their intersection is the offset triangle: it contains the Minkowski sum and is
