@@ -7,9 +7,10 @@ This machine is shared and noisy (section 10 of BENCHMARKS.md): comparing two co
 means baking with both in one run, alternated. For each round, ``OLD`` then ``NEW``:
 ``python -m gpubake bake SCENE -o OUT -q [options]`` in a child process with the
 commit's code (a ``git worktree`` of it first on ``PYTHONPATH``) and its shaders (the
-checkout's ``shaders/`` is set to the commit's with ``git checkout REV -- shaders`` for
-the bake -- an editable install reads its shaders from there -- and restored to HEAD at
-the end; refused when ``shaders/`` has uncommitted changes). Printed per bake: wall,
+checkout's ``shaders/`` is set to the commit's with ``git restore --worktree --source REV
+-- shaders`` for the bake, the index left alone -- an editable install reads its shaders
+from there -- and restored to HEAD at the end; refused when ``shaders/`` has uncommitted
+changes). Printed per bake: wall,
 CPU, the report's stage timings; per round: whether every output file but report.json
 is byte-identical between the two. Default scene: the 1M hall building
 (``scenegen --halls 27 --subdiv 2``, generated into ``$TMPDIR/gpubake-bench``).
@@ -101,7 +102,9 @@ def main(argv=None) -> int:
         for rnd in range(a.rounds):
             outs = {}
             for k, rev in revs.items():
-                git("checkout", rev, "--", "shaders")
+                # the work tree only: the index stays HEAD's, so that a commit made while
+                # this runs does not take the other commit's shaders with it
+                git("restore", "--worktree", "--source", rev, "--", "shaders")
                 outs[k] = work / f"ab-{k}"
                 row = {"round": rnd + 1, "which": k, "commit": rev,
                        **bake(trees[k], scene, outs[k], options)}
@@ -114,7 +117,7 @@ def main(argv=None) -> int:
             rows[-1]["identical_to_old"] = same
             print(f"round {rnd + 1}: outputs {'identical' if same else 'DIFFER'}", flush=True)
     finally:
-        git("checkout", "HEAD", "--", "shaders")
+        git("restore", "--worktree", "--source", "HEAD", "--", "shaders")
         for tree in trees.values():
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force",
                             str(tree)], capture_output=True)

@@ -74,3 +74,31 @@ def test_median_wall_of_two_rounds_is_their_mean():
             {"which": "old", "wall": 214.2}, {"which": "new", "wall": 244.2}]
     assert bench_ab.median_wall(rows, "old") == pytest.approx(233.85)
     assert bench_ab.median_wall(rows, "new") == pytest.approx(241.5)
+
+
+@pytest.mark.gl
+def test_the_index_is_left_alone(tmp_path):
+    """The shaders are swapped in the work tree only: a commit made during a run (of other
+    files) cannot take the other commit's shaders with it."""
+    old = "10f13b5"  # a commit whose bake.geom and bake.vert differ from today's
+    if shutil.which("git") is None or _git("rev-parse", "--verify", old + "^{commit}"
+                                           ).returncode != 0:
+        pytest.skip(f"not a git checkout with {old} in its history")
+    if _git("status", "--porcelain", "--", "shaders").stdout.strip():
+        pytest.skip("shaders/ has uncommitted changes (bench_ab refuses them)")
+    seen = []
+    real = bench_ab.bake
+
+    def bake_and_look(tree, scene, out, options):
+        seen.append(_git("diff", "--cached", "--name-only").stdout.strip())
+        return real(tree, scene, out, options)
+
+    import unittest.mock
+
+    with unittest.mock.patch.object(bench_ab, "bake", bake_and_look):
+        rc = bench_ab.main([old, "HEAD", "--scene", str(ROOT / "gpubake" / "data" /
+                                                               "room.glb"),
+                            "--rounds", "1", "--", "--format", "vrml"])
+    assert rc == 0
+    assert seen == ["", ""]  # nothing staged while either bake ran
+    assert not _git("status", "--porcelain", "--", "shaders").stdout.strip()
