@@ -10,10 +10,10 @@ commit's code (a ``git worktree`` of it first on ``PYTHONPATH``) and its shaders
 checkout's ``shaders/`` is set to the commit's with ``git restore --worktree --source REV
 -- shaders`` for the bake, the index left alone -- an editable install reads its shaders
 from there -- and restored to HEAD at the end; refused when ``shaders/`` has uncommitted
-changes). Printed per bake: wall,
-CPU, the report's stage timings; per round: whether every output file but report.json
-is byte-identical between the two. Default scene: the 1M hall building
-(``scenegen --halls 27 --subdiv 2``, generated into ``$TMPDIR/gpubake-bench``).
+changes). Printed per bake: wall, CPU, the report's stage timings; per round: whether
+every output file but report.json is byte-identical between the two. Default scene: the
+1M hall building (``scenegen --halls 27 --subdiv 2``, generated into
+``$TMPDIR/gpubake-bench``).
 """
 
 from __future__ import annotations

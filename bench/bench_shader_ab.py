@@ -122,9 +122,8 @@ def table(res: dict) -> str:
     out = ["| page | faces | " + " | ".join(f"`{v['label']}` s" for v in vs) + " |",
            "|---|---|" + "---|" * len(vs)]
     for p in res["pages"]:
-        p_key = p if p in vs[0]["median_s"] else str(p)
-        out.append(f"| {p} | {res['faces'][p_key]:,} | " + " | ".join(
-            f"{v['median_s'][p_key]:.3f}" for v in vs) + " |")
+        out.append(f"| {p} | {res['faces'][p]:,} | " + " | ".join(
+            f"{v['median_s'][p]:.3f}" for v in vs) + " |")
     out.append("| **total** | | " + " | ".join(
         f"**{v['total_s']:.3f}** ({v['ratio']:.3f}x)" for v in vs) + " |")
     out.append("")

@@ -18,7 +18,7 @@ layout(triangle_strip, max_vertices = 8) out;
 in vec2 v_xy[];
 in vec3 v_ep[];
 flat in int v_mat[];
-flat in int v_shrink[];  // bit e: edge e needs no band (the face's corners are interior vertices)
+flat in int v_shrink[];  // bit e: edge e needs no band (a deep face: all three set)
 #ifdef TRANSMISSIVE
 in vec3 v_en[];
 #endif
@@ -43,9 +43,9 @@ flat out int g_face;
 flat out int g_mat;
 
 const float COVER_EPS = 1.0 / 256.0;
-// the push of the edges of a face whose corners are interior vertices
-// (gpubake.gl.bake.shrinkable_edges): a texel centre outside it lies in or nearer to
-// another face, which owns it, so only the centres on the closed triangle need
+// the push of the edges of a face deep inside the drawn faces
+// (gpubake.gl.bake.shrinkable_edges): a texel square touching it has its centre inside
+// some face, which owns it at distance 0, so only the centres on the closed triangle need
 // fragments; 1/16 texel keeps them clear of the rasteriser's 1/256-texel vertex snapping
 // and float32 rounding
 const float SHRUNK_EPS = 1.0 / 16.0;
