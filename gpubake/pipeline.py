@@ -271,11 +271,15 @@ def _bake_into(scene, charts, layout, stage, stem, opts, progress, timings, page
     timings["export"] = time.perf_counter() - t
     progress("export", 1, 1)
     # pages that did not fit --page-memory: written to disk, or drawn again
-    kept = {"policy": spill, "spilled": {"full": full_store.spilled},
-            "redrawn": {"full": full_store.redrawn}}
+    # (redraws given the first draw's owner map, and those whose owners came out different)
+    kept: dict = {"policy": spill}
+    stores = {"full": full_store}
     if final_store is not full_store:
-        kept["spilled"]["final"] = final_store.spilled
-        kept["redrawn"]["final"] = final_store.redrawn
+        stores["final"] = final_store
+    for key, attr in (("spilled", "spilled"), ("redrawn", "redrawn"), ("hinted", "hinted"),
+                      ("hint_bytes", "hint_peak")):
+        kept[key] = {k: getattr(st, attr) for k, st in stores.items()}
+    kept["misses"] = {k: getattr(st.redraw, "misses", 0) for k, st in stores.items()}
     report = _report(scene, final, renderer, opts, page_cover, files, hdr_files, kept,
                      colourer, mini, exported, timings, check)
     report["layout"].update(capped_charts=charts.capped, split_charts=charts.split,
@@ -392,6 +396,9 @@ def _report(scene, layout, renderer, opts, page_cover, files, hdr_files, kept, c
             "page_spill": kept["policy"],
             "float_pages_spilled": kept["spilled"],
             "float_pages_redrawn": kept["redrawn"],
+            "float_pages_redrawn_with_owner_map": kept["hinted"],
+            "owner_map_misses": kept["misses"],
+            "owner_maps_peak_bytes": kept["hint_bytes"],
         },
         "layout": {
             "faces": layout.face_count,
@@ -430,23 +437,49 @@ def _spill_policy(opts: BakeOptions, external: bool) -> str:
 def _store(spill: str, budget: Budget, folder: Path, scene, layout, bake_page) -> PageStore:
     if spill == "disk":
         return PageStore(budget, folder=folder)
-    return PageStore(budget, redraw=_redrawer(scene, layout, bake_page))
+    return PageStore(budget, redraw=_Redrawer(scene, layout, bake_page))
 
 
-def _draw_page(scene, layout, bake_page, p: int):
+def _draw_page(scene, layout, bake_page, p: int, owner_hint=None):
     """Page ``p`` of ``layout`` drawn: (its PageInputs, the BakedPage with ring texels
-    owned by the piece they fill)."""
+    owned by the piece they fill, the baker's own owner map of the draw).
+
+    owner_hint: the baker's owner map of an earlier draw of the page, for a baker that
+    takes it (:func:`accepts_owner_hint`: it then skips resolving ownership)."""
     inp = page_inputs(scene, layout, p)
-    page = bake_page(p, tuple(int(v) for v in layout.page_sizes[p]), inp.faces, inp.first)
+    size = tuple(int(v) for v in layout.page_sizes[p])
+    if owner_hint is None:
+        page = bake_page(p, size, inp.faces, inp.first)
+    else:
+        page = bake_page(p, size, inp.faces, inp.first, owner_hint=owner_hint)
+    raw = page.owner
     if inp.ring_owner.size:
         page = BakedPage(page.index, page.luminance, page.covered, inp.owners(page.owner))
-    return inp, page
+    return inp, page, raw
 
 
-def _redrawer(scene, layout, bake_page):
-    """``redraw(p)``: page ``p`` of ``layout`` drawn again, as :func:`_bake_pages` drew it
-    (--page-spill redraw: the page stores' source for pages beyond --page-memory)."""
-    return lambda p: _draw_page(scene, layout, bake_page, p)[1]
+def accepts_owner_hint(bake_page) -> bool:
+    """Whether the page baker takes ``owner_hint=`` (:class:`gpubake.stages.PageBaker`)."""
+    return bool(getattr(bake_page, "accepts_owner_hint", False))
+
+
+class _Redrawer:
+    """``redraw(p[, owner_hint])``: page ``p`` of ``layout`` drawn again, as
+    :func:`_bake_pages` drew it (--page-spill redraw: the page stores' source for pages
+    beyond --page-memory), given the owner map of that first draw when it was kept. A
+    draw whose owner map comes out different from the hint is made again without it
+    (``misses``: 0 with a deterministic baker; the report shows it)."""
+
+    def __init__(self, scene, layout, bake_page) -> None:
+        self.scene, self.layout, self.bake_page = scene, layout, bake_page
+        self.misses = 0
+
+    def __call__(self, p: int, owner_hint=None) -> BakedPage:
+        _, page, raw = _draw_page(self.scene, self.layout, self.bake_page, p, owner_hint)
+        if owner_hint is not None and not np.array_equal(raw, owner_hint):
+            self.misses += 1
+            _, page, _ = _draw_page(self.scene, self.layout, self.bake_page, p)
+        return page
 
 
 def _bake_pages(scene, layout, bake_page, store: PageStore, progress, check=None,
@@ -457,8 +490,9 @@ def _bake_pages(scene, layout, bake_page, store: PageStore, progress, check=None
     if prepare is not None:
         prepare(scene, layout)
     face_area = face_texel_area(layout) if stats_acc is not None else None
+    hints = store.redraw is not None and accepts_owner_hint(bake_page)
 
-    def finish(p: int, page: BakedPage) -> int:
+    def finish(p: int, page: BakedPage, raw: np.ndarray) -> int:
         # statistics and storing of page p, on a worker thread while page p + 1 is drawn;
         # one worker, pages in order: the float sums are deterministic
         if stats_acc is not None:
@@ -466,20 +500,20 @@ def _bake_pages(scene, layout, bake_page, store: PageStore, progress, check=None
                                               stats_acc.primaries))
         if charts_kept is not None:
             charts_kept.put(p, page.luminance, page.owner)
-        store.put(p, page)
+        store.put(p, page, raw if hints else None)
         return int(page.covered.sum())
 
     cover = []
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="gpubake-page") as worker:
         pending = None
         for p in range(layout.page_count):
-            inp, page = _draw_page(scene, layout, bake_page, p)
+            inp, page, raw = _draw_page(scene, layout, bake_page, p)
             if check is not None:
                 check.add(p, tuple(int(v) for v in layout.page_sizes[p]), inp.faces,
                           inp.first, page, inp.owners)
             if pending is not None:
                 cover.append(pending.result())  # at most two pages in memory
-            pending = worker.submit(finish, p, page)
+            pending = worker.submit(finish, p, page, raw)
             progress("bake", p + 1, layout.page_count)
         if pending is not None:
             cover.append(pending.result())

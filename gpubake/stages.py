@@ -277,7 +277,10 @@ class PageBaker(Protocol):
 
     * ``renderer: str``: what report.json names as the renderer;
     * ``prepare(scene, layout) -> None``: called once per layout, before the pages
-      of that layout are baked (e.g. to check limits or upload the scene's textures).
+      of that layout are baked (e.g. to check limits or upload the scene's textures);
+    * ``accepts_owner_hint: bool``: the baker takes ``owner_hint=`` (H, W) int32, its own
+      owner map of an earlier draw of the same page, and returns the same bits using it
+      (a redraw that skips resolving ownership).
 
     :class:`gpubake.gl.bake.GLBaker` is one (its ``__call__`` is ``bake_page``).
     """

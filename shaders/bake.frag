@@ -28,6 +28,13 @@ uniform ivec2 u_wrap;  // GL wrap enums for s and t
 flat in int g_face;
 flat in int g_mat;
 
+#ifdef OWNED
+// the page's owner map from an earlier draw of the same faces (face index + 1 per texel,
+// 0 = not covered): every fragment but the owner's is discarded, so the coverage test,
+// the ownership distance and the depth test are not needed
+uniform isampler2D u_owner;
+#endif
+
 // material table, one row per material: (color.rgb, kd), (self_luminance.rgb, ktd)
 uniform sampler2D u_mats;
 
@@ -130,8 +137,14 @@ dvec3 bary_dp(dvec2 a, dvec2 b, dvec2 c, vec3 w) {
 
 void main() {
     vec2 c = gl_FragCoord.xy;  // texel centre (i + 0.5, j + 0.5)
+#ifdef OWNED
+    if (texelFetch(u_owner, ivec2(c), 0).r != g_face + 1) discard;
+#endif
     vec2 r0 = g_p[0] - c, r1 = g_p[1] - c, r2 = g_p[2] - c;
     float s = (r1.x - r0.x) * (r2.y - r0.y) - (r1.y - r0.y) * (r2.x - r0.x) > 0.0 ? 1.0 : -1.0;
+    dvec2 RD[3] = dvec2[3](dvec2(g_p[0]) - dvec2(c), dvec2(g_p[1]) - dvec2(c),
+                           dvec2(g_p[2]) - dvec2(c));
+#ifndef OWNED
     // Interior fast path: the texel centre is strictly inside the triangle when its three
     // float32 edge functions (those of nearest_bary) exceed their rounding bound. The
     // corners' float32 differences from the centre and the products each round by at most
@@ -158,11 +171,10 @@ void main() {
             if (-dot(n, R[e]) >= 0.5 * (abs(n.x) + abs(n.y))) discard;
         }
     }
-    dvec2 RD[3] = dvec2[3](dvec2(g_p[0]) - dvec2(c), dvec2(g_p[1]) - dvec2(c),
-                           dvec2(g_p[2]) - dvec2(c));
     float depth = 0.0;
     if (!interior) depth = float(owner_dist(RD) / 0.75lf);
     gl_FragDepth = depth;
+#endif
     vec3 w = nearest_bary(r0, r1, r2, s);
 
     dvec3 wd = bary_dp(RD[0], RD[1], RD[2], w);

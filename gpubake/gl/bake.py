@@ -224,6 +224,7 @@ class GLBaker:
         # shrinkable_edges of the pages drawn, by a digest of their face coordinates (the
         # passes draw a page more than once: computed once)
         self._shrink: dict[bytes, np.ndarray] = {}
+        self._hints: dict[tuple[int, int], moderngl.Texture] = {}
         self._released = False
         self.draw_calls = 0
 
@@ -301,6 +302,8 @@ class GLBaker:
                  first_face: int = 0) -> BakedPage:
         return self.bake_page(index, size, faces, first_face)
 
+    accepts_owner_hint = True  # see stages.PageBaker
+
     def variant(self, mat: Material) -> dict[str, object]:
         return {f: True for f in mat.features()}
 
@@ -314,6 +317,14 @@ class GLBaker:
             self._mats.filter = (moderngl.NEAREST, moderngl.NEAREST)
         return self._mats
 
+    def _hint_texture(self, size, owner_hint: np.ndarray) -> moderngl.Texture:
+        tex = self._hints.get(size)
+        if tex is None:
+            tex = self._hints[size] = self.ctx.texture(size, 1, dtype="i4")
+            tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        tex.write(np.add(owner_hint, 1, dtype=np.int32).tobytes())
+        return tex
+
     def _shrinkable(self, xy: np.ndarray) -> np.ndarray:
         xy = np.ascontiguousarray(xy, np.float32)
         key = hashlib.blake2b(xy.data, digest_size=16).digest() + xy.shape[0].to_bytes(8, "little")
@@ -323,8 +334,13 @@ class GLBaker:
         return flags
 
     def bake_page(self, index: int, size: tuple[int, int], faces: FaceData,
-                  first_face: int = 0) -> BakedPage:
+                  first_face: int = 0, owner_hint: np.ndarray | None = None) -> BakedPage:
         """Bake one page; face ids written to the owner map are ``first_face + i``.
+
+        owner_hint: (H, W) int32, this baker's owner map of an earlier draw of the same
+        faces (-1 = not covered); every fragment but the owner's is then discarded first
+        (``OWNED``: no coverage test, ownership distance or depth test), with the same
+        bits as a draw without it (tests/test_owner_hint.py).
 
         One draw call per run of faces with the same draw group (shader variant
         and texture, see :func:`draw_groups`); faces should be sorted by it
@@ -337,7 +353,12 @@ class GLBaker:
         fbo.use()
         fbo.viewport = (0, 0, *size)
         fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
-        ctx.enable_only(moderngl.DEPTH_TEST)
+        hint_tex = None
+        if owner_hint is not None:
+            hint_tex = self._hint_texture(size, owner_hint)
+            ctx.enable_only(moderngl.NOTHING)
+        else:
+            ctx.enable_only(moderngl.DEPTH_TEST)
         # strictly less: at equal depth (0 for every face containing the texel
         # centre) the first drawn face keeps the texel; draws go in face order
         ctx.depth_func = "<"
@@ -355,6 +376,8 @@ class GLBaker:
         for lo, hi in zip(starts, ends):
             mat = self.materials[int(faces.material[lo])]
             defs = self.variant(mat)
+            if hint_tex is not None:
+                defs["OWNED"] = True
             prog = self.session.program("bake.vert", "bake.frag", "bake.geom", defs)
             n = hi - lo
             cols = [faces.xy[lo:hi], faces.e_front[lo:hi]]
@@ -384,6 +407,9 @@ class GLBaker:
             prog["u_face_base"].value = first_face + int(lo)
             mtab.use(1)
             prog["u_mats"].value = 1
+            if hint_tex is not None:
+                hint_tex.use(2)
+                prog["u_owner"].value = 2
             if "TEXTURED" in defs:
                 tex = self.textures[mat.texture]
                 self._texture(mat.texture).use(0)
@@ -402,3 +428,6 @@ class GLBaker:
         owner -= 1  # the attachment holds face index + 1 (0 = not covered)
         covered = owner >= 0
         return BakedPage(index=index, luminance=rgba[:, :, :3], covered=covered, owner=owner)
+
+    # read through the bound method (pipeline.accepts_owner_hint)
+    bake_page.accepts_owner_hint = True  # type: ignore[attr-defined]
