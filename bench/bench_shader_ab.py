@@ -5,8 +5,10 @@
 
 FILE is a file under ``shaders/`` (``bake.frag``, ``texture.glsl``, ``bake.geom``, ...),
 REV a git revision (``HEAD``, ``072977c``) or ``work`` (the checkout's file as it is),
-or ``FILE=PATH`` for any file. For each version: a GLSession of its own whose programs
-are compiled with that version in place of the file (the other shader files as in the
+or ``FILE=PATH`` for any file; a ``+hint`` suffix (``bake.frag@work+hint``): that version
+redraws each page given the owner map of its warm-up draw (``bake_page(owner_hint=...)``:
+the pass-2 redraw of ``--page-spill redraw``). For each version: a GLSession of its own
+whose programs are compiled with that version in place of the file (the other shader files as in the
 checkout), a ``GLBaker``, and one warm-up bake of every chosen page. Then ``--repeat``
 rounds of every version's ``bake_page`` on every page, versions alternated within each
 round (this machine's speed drifts over minutes: end-to-end A/B of one shader change is
@@ -36,7 +38,9 @@ if str(ROOT) not in sys.path:
 
 
 def version_text(spec: str) -> tuple[str, str, str]:
-    """``FILE@REV`` / ``FILE=PATH`` -> (label, shader file name, its text)."""
+    """``FILE@REV`` / ``FILE=PATH`` (``+hint`` ignored) -> (label, shader file name, its
+    text)."""
+    spec = spec.removesuffix("+hint")
     if "=" in spec:
         name, path = spec.split("=", 1)
         return spec, name, Path(path).read_text()
@@ -76,29 +80,36 @@ def run(specs: list[str], scene_path: Path, pages: list[int] | None, repeat: int
     versions = []
     try:
         for spec in specs:
-            label, name, text = version_text(spec)
+            _, name, text = version_text(spec)
+            label = spec
+            hinted = spec.endswith("+hint")
             orig, source = _patched_source(name, text)
             programs.shader_source = source  # compiled below, on each page's warm-up
             try:
                 gl = GLSession()
                 baker = GLBaker(gl, scene.materials, scene.textures)
-                digests = []
+                digests, hints = [], {}
                 for p in pages:
                     page = baker.bake_page(p, sizes[p], inps[p].faces, inps[p].first)
+                    if hinted:
+                        hints[p] = page.owner.copy()
+                        page = baker.bake_page(p, sizes[p], inps[p].faces, inps[p].first,
+                                               owner_hint=hints[p])
                     h = hashlib.sha1(page.luminance.base.tobytes())
                     h.update(page.owner.tobytes())
                     digests.append(h.hexdigest())
             finally:
                 programs.shader_source = orig
             versions.append({"label": label, "gl": gl, "baker": baker, "digests": digests,
-                             "times": {p: [] for p in pages}})
+                             "hints": hints, "times": {p: [] for p in pages}})
         for _ in range(repeat):
             for v in versions:
                 v["gl"].make_current()
                 for p in pages:
                     v["gl"].finish()
                     t = time.perf_counter()
-                    v["baker"].bake_page(p, sizes[p], inps[p].faces, inps[p].first)
+                    v["baker"].bake_page(p, sizes[p], inps[p].faces, inps[p].first,
+                                         owner_hint=v["hints"].get(p))
                     v["times"][p].append(time.perf_counter() - t)
     finally:
         for v in versions:

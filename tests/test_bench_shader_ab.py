@@ -52,3 +52,16 @@ def test_same_and_changed_lookup_on_the_room(tmp_path, gl_session):
     assert rc == 3
     assert all(v["total_s"] > 0 for v in res["versions"])
     gl_session.make_current()  # the bench's sessions are gone; the tests' is current again
+
+
+@pytest.mark.gl
+def test_hinted_redraw_on_the_room(tmp_path, gl_session):
+    """``+hint``: the redraw given the warm-up draw's owner map, the same bits."""
+    out = tmp_path / "r.json"
+    rc = bench_shader_ab.main(["bake.frag@work", "bake.frag@work+hint", "--scene", str(ROOM),
+                               "--pages", "0", "--repeat", "1", "--json", str(out)])
+    res = json.loads(out.read_text())
+    assert rc == 0 and [v["label"] for v in res["versions"]] == ["bake.frag@work",
+                                                                 "bake.frag@work+hint"]
+    assert res["versions"][1]["identical_to_first"]
+    gl_session.make_current()
