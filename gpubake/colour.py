@@ -248,16 +248,23 @@ class StatsAccumulator:
         return y, w
 
     @staticmethod
-    def _check(y: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _check(y: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple]:
+        """(y, w) as float64 arrays, validated, and (min y, max y) (None when empty):
+        the extremes stand in for the finiteness checks (a NaN propagates through both,
+        an infinity is one of them)."""
         y = np.asarray(y, dtype=np.float64)
         w = np.asarray(w, dtype=np.float64)
         if y.shape != w.shape or y.ndim != 1:
             raise ValueError(f"y {y.shape} and w {w.shape} must be equal-length 1-D arrays")
-        if not np.all(np.isfinite(w)) or np.any(w < 0):
+        if not y.size:
+            return y, w, None
+        w_lo, w_hi = float(w.min()), float(w.max())
+        if not (w_lo >= 0.0 and math.isfinite(w_hi)):
             raise ValueError("texel weights must be finite and >= 0")
-        if not np.all(np.isfinite(y)):
+        lo, hi = float(y.min()), float(y.max())
+        if not (math.isfinite(lo) and math.isfinite(hi)):
             raise ValueError(f"{int((~np.isfinite(y)).sum())} covered texels have non-finite L")
-        return y, w
+        return y, w, (lo, hi)
 
     def add(self, L: np.ndarray, covered: np.ndarray, weights: np.ndarray | None = None) -> None:
         """Pass 1: counts, area, log sum, min and max of one page."""
@@ -268,19 +275,24 @@ class StatsAccumulator:
         (:func:`luminance` in float64 of the float32 page), ``w`` (n,) their weights."""
         if self._limits is not None:
             raise RuntimeError("pass 1 is over (add_histogram was called)")
-        y, w = self._check(y, w)
-        pos = y > 0.0
-        npos = int(pos.sum())
+        y, w, ext = self._check(y, w)
         self.texels += int(y.size)
         self.area += float(w.sum())
-        self.zero_texels += int(y.size - npos)
-        if npos < y.size:
+        if ext is None:
+            return
+        lo, hi = ext
+        if lo <= 0.0:  # texels of zero (or negative) Y: counted apart, not in the log mean
+            pos = y > 0.0
+            npos = int(pos.sum())
+            self.zero_texels += int(y.size - npos)
             self.zero_area += float(w[~pos].sum())
+            if not npos:
+                return
             y, w = y[pos], w[pos]
-        if npos:
-            self._logsum += float(np.dot(w, np.log(y)))
-            self.y_min = min(self.y_min, float(y.min()))
-            self.y_max = max(self.y_max, float(y.max()))
+            lo = float(y.min())
+        self._logsum += float(np.dot(w, np.log(y)))
+        self.y_min = min(self.y_min, lo)
+        self.y_max = max(self.y_max, hi)
 
     def add_histogram(
         self, L: np.ndarray, covered: np.ndarray, weights: np.ndarray | None = None
@@ -294,7 +306,7 @@ class StatsAccumulator:
             self._limits = (
                 _hist_limits(self.y_min, self.y_max) if self.y_max > 0 else (0.0, 0.0, 0.0, 0.0)
             )
-        y, w = self._check(y, w)
+        y, w, _ = self._check(y, w)
         self._pass2_texels += int(y.size)
         bwmin, bwmax, lwmin, lwmax = self._limits
         if bwmax <= bwmin:

@@ -111,22 +111,16 @@ def page_values(lum: np.ndarray, owner: np.ndarray, face_area: np.ndarray,
     texels, row-major.  lum (H, W, 3) float32, owner (H, W) int32 (-1 uncovered)."""
     from .colour import y_weights
 
-    o = owner.ravel()
-    idx = np.flatnonzero(o >= 0)
     wr, wg, wb = y_weights(primaries)
-    # the covered texels first (whole RGBA rows when L is a page store's array), then
-    # float64 products of the float32 channels with float64 weights, summed in order
-    base = lum.base
-    if (isinstance(base, np.ndarray) and base.shape == lum.shape[:2] + (4,)
-            and base.dtype == lum.dtype and base.flags.c_contiguous
-            and lum.ctypes.data == base.ctypes.data and lum.strides == base.strides):
-        rows = np.take(base.reshape(-1, 4), idx, axis=0)
-    else:
-        rows = np.take(np.asarray(lum).reshape(-1, lum.shape[2]), idx, axis=0)
-    y = rows[:, 0] * np.float64(wr)
-    y += rows[:, 1] * np.float64(wg)
-    y += rows[:, 2] * np.float64(wb)
-    return y, np.take(face_area, np.take(o, idx))
+    # float64 products of the float32 channels with float64 weights, summed in order, over
+    # the whole page (channel views: a page store's RGBA rows are read in place, cheaper
+    # than gathering the covered texels first), then the covered texels, row-major
+    lum = np.asarray(lum)
+    y = lum[:, :, 0] * np.float64(wr)
+    y += lum[:, :, 1] * np.float64(wg)
+    y += lum[:, :, 2] * np.float64(wb)
+    cov = owner >= 0
+    return y[cov], face_area[owner[cov]]
 
 
 def export_mesh(scene: Scene, layout: Layout, page_files: tuple[str, ...]) -> ExportMesh:

@@ -145,6 +145,48 @@ def test_stats_compact_values_match_pages():
         C.StatsAccumulator().add_values(np.ones(2), np.array([1.0, -1.0]))
 
 
+def test_stats_add_values_exact_sums():
+    """add_values keeps bit for bit the direct sums of each page: a page of positive Y
+    only (its extremes stand in for the zero mask and the finiteness checks), one with
+    zeros and negative Y (counted apart), an empty and an all-zero one."""
+    rng = np.random.default_rng(11)
+    pos_only = np.exp(rng.uniform(-5, 9, 5000))
+    mixed = np.exp(rng.uniform(-5, 9, 4000))
+    mixed[rng.uniform(size=mixed.size) < 0.2] = 0.0
+    mixed[:7] = -np.abs(mixed[:7]) - 1.0  # negative Y (negative illuminance in)
+    pages = [pos_only, mixed, np.zeros(0), np.zeros(30), pos_only[::-1].copy()]
+    acc = C.StatsAccumulator()
+    texels = zero_texels = 0
+    area = zero_area = logsum = 0.0
+    y_min, y_max = math.inf, 0.0
+    for y in pages:
+        w = rng.uniform(0.01, 3.0, y.size)
+        acc.add_values(y, w)
+        pos = y > 0.0
+        texels += y.size
+        area += float(w.sum())
+        zero_texels += int((~pos).sum())
+        if (~pos).any():
+            zero_area += float(w[~pos].sum())
+        if pos.any():
+            logsum += float(np.dot(w[pos], np.log(y[pos])))
+            y_min = min(y_min, float(y[pos].min()))
+            y_max = max(y_max, float(y[pos].max()))
+    assert (acc.texels, acc.zero_texels) == (texels, zero_texels)
+    assert (acc.area, acc.zero_area, acc._logsum) == (area, zero_area, logsum)
+    assert (acc.y_min, acc.y_max) == (y_min, y_max)
+    for y, w, what in (([1.0, np.inf], [1.0, 1.0], "non-finite"),
+                       ([-np.inf, 1.0], [1.0, 1.0], "non-finite"),
+                       ([1.0, 2.0], [np.nan, 1.0], "weights"),
+                       ([1.0, 2.0], [1.0, np.inf], "weights")):
+        with pytest.raises(ValueError, match=what):
+            C.StatsAccumulator().add_values(np.array(y), np.array(w))
+        with pytest.raises(ValueError, match=what):
+            acc2 = C.StatsAccumulator()
+            acc2.add_values(np.ones(2), np.ones(2))
+            acc2.add_histogram_values(np.array(y), np.array(w))
+
+
 def test_stats_need_reiterable():
     page = (grey(np.ones((2, 2))), np.ones((2, 2), bool))
     with pytest.raises(TypeError, match="two passes"):

@@ -428,7 +428,7 @@ def test_page_spill_auto_follows_the_backend():
 
 @pytest.mark.parametrize("view", [True, False])
 def test_page_values_are_the_direct_float64_products(view):
-    """page_values gathers the covered texels first (RGBA rows of a page store's array);
+    """page_values reads a page store's RGBA rows in place (or a plain (H, W, 3) page);
     y and w are bit for bit the full-page float64 products, compacted."""
     from gpubake.colour import y_weights
     from gpubake.pipeline import page_values
