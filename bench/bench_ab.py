@@ -11,7 +11,9 @@ checkout's ``shaders/`` is set to the commit's with ``git restore --worktree --s
 -- shaders`` for the bake, the index left alone -- an editable install reads its shaders
 from there -- and restored to HEAD at the end; refused when ``shaders/`` has uncommitted
 changes). Printed per bake: wall, CPU, the report's stage timings; per round: whether
-every output file but report.json is byte-identical between the two. Default scene: the
+every output file but report.json is byte-identical between the two (or, where only PNG
+files' bytes differ, whether they decode to the same pixels: a change of PNG writer).
+Default scene: the
 1M hall building (``scenegen --halls 27 --subdiv 2``, generated into
 ``$TMPDIR/gpubake-bench``).
 """
@@ -41,10 +43,43 @@ def git(*args: str) -> str:
 
 
 def same_outputs(a: Path, b: Path) -> bool:
+    """Every output file but report.json byte-identical."""
+    return compare_outputs(a, b) == "identical"
+
+
+def _pixels(path: Path) -> bytes | None:
+    import OpenImageIO as oiio
+
+    config = oiio.ImageSpec()
+    config.attribute("oiio:UnassociatedAlpha", 1)
+    inp = oiio.ImageInput.open(str(path), config)
+    if inp is None:
+        oiio.geterror()  # read (and so cleared): not printed at exit
+        return None
+    try:
+        a = inp.read_image(format="uint8")
+        return None if a is None else repr(a.shape).encode() + a.tobytes()
+    finally:
+        inp.close()
+
+
+def compare_outputs(a: Path, b: Path) -> str:
+    """``identical`` (every file but report.json, byte for byte); ``identical pixels
+    (N PNG files' bytes differ)`` when only PNG encodings differ and every such file
+    decodes to the same pixels (a change of PNG writer); else ``DIFFER: names``."""
     names = sorted(p.name for p in a.iterdir() if p.name != "report.json")
-    if names != sorted(p.name for p in b.iterdir() if p.name != "report.json"):
-        return False
-    return all(filecmp.cmp(a / n, b / n, shallow=False) for n in names)
+    other = sorted(p.name for p in b.iterdir() if p.name != "report.json")
+    if names != other:
+        return "DIFFER: files " + ", ".join(sorted(set(names) ^ set(other))[:5])
+    differ = [n for n in names if not filecmp.cmp(a / n, b / n, shallow=False)]
+    if not differ:
+        return "identical"
+    pngs = [n for n in differ if n.lower().endswith(".png")
+            and (pa := _pixels(a / n)) is not None and pa == _pixels(b / n)]
+    rest = [n for n in differ if n not in pngs]
+    if rest:
+        return "DIFFER: " + ", ".join(rest[:5]) + (" ..." if len(rest) > 5 else "")
+    return f"identical pixels ({len(pngs)} PNG files' bytes differ)"
 
 
 def median_wall(rows: list[dict], which: str) -> float:
@@ -113,9 +148,10 @@ def main(argv=None) -> int:
                 print(f"round {rnd + 1} {k} {rev}: wall {row['wall']:.1f} s, CPU "
                       f"{row['cpu']:.1f} s, " + ", ".join(f"{s} {t[s]:.2f}" for s in STAGES),
                       flush=True)
-            same = same_outputs(outs["old"], outs["new"])
-            rows[-1]["identical_to_old"] = same
-            print(f"round {rnd + 1}: outputs {'identical' if same else 'DIFFER'}", flush=True)
+            verdict = compare_outputs(outs["old"], outs["new"])
+            rows[-1]["identical_to_old"] = verdict == "identical"
+            rows[-1]["outputs"] = verdict
+            print(f"round {rnd + 1}: outputs {verdict}", flush=True)
     finally:
         git("restore", "--worktree", "--source", "HEAD", "--", "shaders")
         for tree in trees.values():

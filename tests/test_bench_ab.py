@@ -29,6 +29,31 @@ def test_same_outputs_ignores_the_report_and_sees_every_byte(tmp_path):
     (b / "atlas_000.png").write_bytes(b"\x89PNG same")
     (b / "extra.wrl").write_text("#VRML V2.0 utf8\n")
     assert not bench_ab.same_outputs(a, b)
+    assert bench_ab.compare_outputs(a, b).startswith("DIFFER: files extra.wrl")
+
+
+def test_compare_outputs_sees_pixels_through_png_bytes(tmp_path):
+    """Two encodings of the same pixels: identical pixels; one pixel off: DIFFER."""
+    import zlib
+
+    import numpy as np
+
+    from gpubake.exchange.png import encode_png
+
+    pix = np.random.default_rng(0).integers(0, 50, (20, 30, 3), dtype=np.uint8)
+    a, b = tmp_path / "a", tmp_path / "b"
+    for d in (a, b):
+        d.mkdir()
+        (d / "scene.wrl").write_text("#VRML V2.0 utf8\n")
+    (a / "atlas_000.png").write_bytes(encode_png(pix))
+    (b / "atlas_000.png").write_bytes(encode_png(pix, deflater=zlib, level=6))
+    assert bench_ab.compare_outputs(a, b) == "identical pixels (1 PNG files' bytes differ)"
+    assert not bench_ab.same_outputs(a, b)
+    pix[3, 4, 1] += 1
+    (b / "atlas_000.png").write_bytes(encode_png(pix))
+    assert bench_ab.compare_outputs(a, b) == "DIFFER: atlas_000.png"
+    (b / "atlas_000.png").write_bytes(encode_png(pix[:, :, :1]))  # another shape
+    assert bench_ab.compare_outputs(a, b) == "DIFFER: atlas_000.png"
 
 
 def _git(*args):

@@ -10,7 +10,10 @@ charts follow the axes), and charts larger than a page split instead of capped (
 13: the floor and the table legs, both sides, are baked at their texture's density in
 two pieces each, so the pages are packed anew and there are more of them), and
 texture-aligned charts (issue 13: the floor, table, legs and painting are laid out on
-their textures' own pixel grids, every page packed anew: 2 pages instead of 8)."""
+their textures' own pixel grids, every page packed anew: 2 pages instead of 8), and the
+PNG writer of the 8-bit pages (gpubake.exchange.png, ISA-L's deflate: every atlas PNG's
+bytes differ, and room.glb, which embeds them; their decoded pixels, recorded under
+"pixels" from d0d9489's files, did not change and are checked too)."""
 
 from __future__ import annotations
 
@@ -30,6 +33,21 @@ def _digests(folder: Path) -> dict[str, str]:
             if p.name != "report.json"}
 
 
+def _pixels(folder: Path) -> dict[str, str]:
+    """Digests of the decoded 8-bit pixels (shape and bytes) of the PNG files."""
+    import OpenImageIO as oiio
+
+    out = {}
+    for p in sorted(folder.glob("*.png")):
+        config = oiio.ImageSpec()
+        config.attribute("oiio:UnassociatedAlpha", 1)
+        inp = oiio.ImageInput.open(str(p), config)
+        a = inp.read_image(format="uint8")
+        inp.close()
+        out[p.name] = hashlib.sha256(repr(a.shape).encode() + a.tobytes()).hexdigest()
+    return out
+
+
 def _demo(out: Path, args: list[str]) -> dict:
     r = subprocess.run([sys.executable, "-m", "gpubake", "demo", "-o", str(out), "-q", *args],
                        capture_output=True, text=True, timeout=600)
@@ -44,6 +62,7 @@ def test_room_outputs_byte_identical(tmp_path, case):
     report = _demo(tmp_path / case, want["args"])
     if report["renderer"] != want["renderer"]:
         pytest.skip(f"recorded on {want['renderer']}, this is {report['renderer']}")
+    assert _pixels(tmp_path / case) == want["pixels"]
     assert _digests(tmp_path / case) == want["files"]
 
 

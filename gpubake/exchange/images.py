@@ -82,8 +82,10 @@ def decode_image(data: bytes, ext: str) -> np.ndarray:
 
 
 #: PNG encodings by name: (zlib level, libpng filter bit mask, 0 = libpng's adaptive
-#: choice).  On a 2048^2 atlas page (llvmpipe machine, BENCHMARKS.md): "fast" 0.22 s
-#: and 4.7 MB, "small" 1.6 s and 3.9 MB (level 3 adaptive: 0.52 s, 4.2 MB).
+#: choice) for OpenImageIO.  8-bit "fast" pages go through :mod:`gpubake.exchange.png`
+#: instead (the same up filter, ISA-L's deflate: 0.05 - 0.11 s a 2048^2 page against
+#: libpng's 0.33 - 0.52 s, sizes within 3 %); "small": 1.6 s and 3.9 MB for 4.7 MB
+#: (level 3 adaptive: 0.52 s, 4.2 MB). BENCHMARKS.md sections 1 and 10.
 PNG_COMPRESSION = {"fast": (1, 0x20), "small": (6, 0)}  # 0x20 = PNG_FILTER_UP
 
 
@@ -104,12 +106,20 @@ def write_image(path: str, pixels: np.ndarray, png: str = "fast",
         raise ValueError(f"{path}: unknown PNG encoding {png!r}; expected one of "
                          f"{sorted(PNG_COMPRESSION)}")
     pixels = np.ascontiguousarray(pixels)
+    ext = os.path.splitext(path)[1]
+    from ..outdir import atomic_file, atomic_path
+
+    if (ext.lower() == ".png" and png == "fast" and pixels.dtype == np.uint8
+            and not attributes):
+        from .png import encode_png  # up filter + ISA-L: 4 - 6x libpng's zlib level 1
+
+        data = encode_png(pixels)
+        with atomic_file(path) as f:
+            f.write(data)
+        return
     h, w = pixels.shape[:2]
     c = 1 if pixels.ndim == 2 else pixels.shape[2]
     fmt = oiio.UINT8 if pixels.dtype == np.uint8 else oiio.FLOAT
-    from ..outdir import atomic_file, atomic_path
-
-    ext = os.path.splitext(path)[1]
     spec = oiio.ImageSpec(w, h, c, fmt)
     if ext.lower() == ".exr":
         spec.attribute("compression", "zip")
