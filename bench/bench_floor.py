@@ -22,7 +22,10 @@ self-luminous panel, TEXCOORD_1 given; ``--halls 27 --subdiv 2`` = 1.05 M triang
    a preallocated array, as ``GLBaker`` does; the R32I owner read is printed apart and
    not in the floor), (c) encode each of the bake's own pages (its ``atlas_NNN.png``,
    decoded) as PNG with :func:`gpubake.exchange.images.write_image` (``--png fast``,
-   the default). floor = sum over pages of a + b + c; medians of 3 after a warm-up.
+   the default: the bake's own writer, ISA-L's deflate). floor = sum over pages of
+   a + b + c; medians of 3 after a warm-up. Printed beside it: (c') the same pages
+   through libpng's zlib level 1 (issue 16's definition of the floor, from before the
+   bake wrote its pages with ISA-L) and floor / wall with (c') in place of (c).
 
 Printed: floor s/page, wall s/page, floor/wall, machine, commit, stage timings.
 """
@@ -122,9 +125,10 @@ def floor(scene_path: Path, sizes: list[tuple[int, int]], pngs: list[Path],
     import OpenImageIO as oiio
 
     from gpubake.exchange.gltf import load_gltf
-    from gpubake.exchange.images import write_image
+    from gpubake.exchange.images import PNG_COMPRESSION, _encode, write_image
     from gpubake.gl.bake import GLBaker
     from gpubake.gl.session import shared_session
+    from gpubake.outdir import atomic_file
 
     scene = load_gltf(str(scene_path))
     session = shared_session()
@@ -152,24 +156,36 @@ def floor(scene_path: Path, sizes: list[tuple[int, int]], pngs: list[Path],
             "fill_s": median([a for a, _ in fills]), "read_float_s": median(lum_reads),
             "read_owner_s": median(owner_reads)}
     baker.release()
-    encodes = []
+    encodes, libpng = [], []
+    level, filt = PNG_COMPRESSION["fast"]
     with tempfile.TemporaryDirectory(prefix="gpubake-floor-") as d:
         for p in pngs:
             inp = oiio.ImageInput.open(str(p))
             px = inp.read_image(format=oiio.UINT8)
             inp.close()
             dst = str(Path(d) / p.name)
-            ts = []
+            ts, tl = [], []
             for _ in range(reps if len(pngs) <= 8 else 1):
                 t = time.perf_counter()
-                write_image(dst, px, png="fast")
+                write_image(dst, px, png="fast")  # the bake's own writer
                 ts.append(time.perf_counter() - t)
+                # issue 16's floor: libpng's zlib level 1 + up filter through OpenImageIO
+                spec = oiio.ImageSpec(px.shape[1], px.shape[0], px.shape[2], oiio.UINT8)
+                spec.attribute("png:compressionLevel", level)
+                spec.attribute("png:filter", filt)
+                t = time.perf_counter()
+                data = _encode(oiio, dst, spec, px)
+                with atomic_file(dst) as f:
+                    f.write(data)
+                tl.append(time.perf_counter() - t)
             encodes.append(median(ts))
+            libpng.append(median(tl))
     fill = sum(per_size[f"{w}x{h}"]["fill_s"] for w, h in sizes)
     read = sum(per_size[f"{w}x{h}"]["read_float_s"] for w, h in sizes)
     enc = sum(encodes)
     return {"per_size": per_size, "fill_s": fill, "read_float_s": read, "encode_s": enc,
-            "encode_pages": len(encodes), "total_s": fill + read + enc}
+            "encode_libpng_s": sum(libpng), "encode_pages": len(encodes),
+            "total_s": fill + read + enc, "total_libpng_s": fill + read + sum(libpng)}
 
 
 def run(halls: int, subdiv: int, repeat: int, timeout: float, cache: Path,
@@ -207,7 +223,7 @@ def run(halls: int, subdiv: int, repeat: int, timeout: float, cache: Path,
             "utilisation": runs[0]["utilisation"], "walls": [r["wall"] for r in runs],
             "wall_s": wall, "timings": timings, "floor": fl,
             "floor_per_page": fl["total_s"] / pages, "wall_per_page": wall / pages,
-            "ratio": fl["total_s"] / wall,
+            "ratio": fl["total_s"] / wall, "ratio_libpng": fl["total_libpng_s"] / wall,
             "rss_children_mb": max(r["rss_mb"] for r in runs),
             "runs": runs, "variants": also}
 
@@ -256,7 +272,13 @@ def tables(res: dict) -> str:
          ["(b) float read-back", fl["read_float_s"], fl["read_float_s"] / n],
          [f"(c) PNG encode (fast) of the {fl['encode_pages']} real pages", fl["encode_s"],
           fl["encode_s"] / n],
-         ["floor", fl["total_s"], fl["total_s"] / n]], "**Floor parts**"))
+         ["floor", fl["total_s"], fl["total_s"] / n],
+         ["(c') the same pages through libpng (zlib 1 + up: issue 16's encode)",
+          fl.get("encode_libpng_s", float("nan")), fl.get("encode_libpng_s", float("nan")) / n],
+         ["floor with (c') for (c): floor / wall "
+          f"{res.get('ratio_libpng', float('nan')):.2f}",
+          fl.get("total_libpng_s", float("nan")), fl.get("total_libpng_s", float("nan")) / n]],
+        "**Floor parts**"))
     t = res["timings"]
     out.append(fmt_table([*STAGES, "total (report)", "wall (CLI)"],
                          [[*(t.get(s, 0.0) for s in STAGES), t["total"], res["wall_s"]]],

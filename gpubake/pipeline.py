@@ -253,9 +253,11 @@ def _bake_into(scene, charts, layout, stage, stem, opts, progress, timings, page
         full_store.close()  # the minimised pages replace the full-density ones
 
     t = time.perf_counter()
-    files, hdr_files, t_pack = _pass_write(final, final_store, colourer, stage, opts, table,
-                                           progress)
-    timings["color"] += time.perf_counter() - t - t_pack
+    files, hdr_files, t_pack, t_wait = _pass_write(final, final_store, colourer, stage, opts,
+                                                   table, progress)
+    # pack: the gutter fill's own seconds, on a thread beside the redraws and colours;
+    # color: the rest of the pass's wall time (the waits for the fill excluded)
+    timings["color"] += time.perf_counter() - t - t_wait
     timings["pack"] = t_pack
 
     t = time.perf_counter()
@@ -322,7 +324,7 @@ def _check_pages(scene, layout, store: PageStore) -> CheckAccumulator:
 def _pass_write(layout, store: PageStore, colourer, stage: Path, opts: BakeOptions, table,
                 progress):
     """Pass 2: gutter (in float), colour, 8-bit, write the pages; returns (PNG names, EXR
-    names, seconds in the gutter fill)."""
+    names, seconds of the gutter fill on its thread, seconds this thread waited for it)."""
     from . import post
 
     files: list[str] = []
@@ -331,43 +333,66 @@ def _pass_write(layout, store: PageStore, colourer, stage: Path, opts: BakeOptio
         from .falsecolor import write_legend
 
         write_legend(stage / "legend.png", table)
-    t_pack = 0.0
     npages = layout.page_count
-    # page images are encoded on a writer thread (zlib and OpenImageIO release the GIL)
-    # while the next page is filled and coloured
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="gpubake-write") as writer:
-        writes = []
+    t_fill: list[float] = []
+    t_wait = 0.0  # this thread's waits for the filler
+
+    def fill(page: np.ndarray) -> np.ndarray:
+        # filled in place (ring texels copy whole texels, push-pull fills RGB); charts
+        # never mix: no chart map needed
+        tp = time.perf_counter()
+        covered = page[:, :, 3].view(np.int32) >= 0
+        post.fill_gutter(page, covered, inplace=True, channels=3)
+        t_fill.append(time.perf_counter() - tp)
+        return covered
+
+    def finish(p: int, page: np.ndarray, covered: np.ndarray, writes: list) -> None:
+        img = colourer(page, covered)  # RGB of the RGBA page (no 3-of-4 copy on GL)
+        name = f"atlas_{p:03d}.png"
+        writes.append(writer.submit(write_image, str(stage / name), img, opts.png))
+        files.append(name)
+        if opts.hdr:
+            hname = f"atlas_{p:03d}.exr"
+            rgba = page
+            rgba[:, :, 3] = covered  # alpha = coverage (the owner bits are not needed)
+            # lux with --fc-quantity illuminance: no whiteLuminance (cd/m2)
+            lum = opts.fc_quantity != "illuminance"
+            header = exr_luminance_header(CHROMATICITIES[opts.primaries],
+                                          EXR_WHITE_LUMINANCE if lum else None)
+            writes.append(writer.submit(write_image, str(stage / hname), rgba,
+                                        attributes=header))
+            hdr_files.append(hname)
+        while len(writes) > 4:  # bounded: pages wait in memory for at most a few writes
+            writes.pop(0).result()
+        progress("color", p + 1, npages)
+
+    # a pipeline of three threads: this one draws page p + 1 (or reads it back) and
+    # colours page p (GL), a filler fills page p's gutter meanwhile, a writer encodes the
+    # pages (zlib, ISA-L and NumPy release the GIL); pages in order, at most two float
+    # pages in flight besides the store's
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="gpubake-write") as writer, \
+            ThreadPoolExecutor(max_workers=1, thread_name_prefix="gpubake-fill") as filler:
+        writes: list = []
+        pending = None
         for p in range(npages):
             page = store.get_rgba(p)  # (H, W, 4): L and the owner's bits
             store.drop(p)  # memory back as the pages are written; the array is ours now
-            covered = page[:, :, 3].view(np.int32) >= 0
-            tp = time.perf_counter()
-            # filled in place (ring texels copy whole texels, push-pull fills RGB); charts
-            # never mix: no chart map needed
-            post.fill_gutter(page, covered, inplace=True, channels=3)
-            t_pack += time.perf_counter() - tp
-            img = colourer(page, covered)  # RGB of the RGBA page (no 3-of-4 copy on GL)
-            name = f"atlas_{p:03d}.png"
-            writes.append(writer.submit(write_image, str(stage / name), img, opts.png))
-            files.append(name)
-            if opts.hdr:
-                hname = f"atlas_{p:03d}.exr"
-                rgba = page
-                rgba[:, :, 3] = covered  # alpha = coverage (the owner bits are not needed)
-                # lux with --fc-quantity illuminance: no whiteLuminance (cd/m2)
-                lum = opts.fc_quantity != "illuminance"
-                header = exr_luminance_header(CHROMATICITIES[opts.primaries],
-                                              EXR_WHITE_LUMINANCE if lum else None)
-                writes.append(writer.submit(write_image, str(stage / hname), rgba,
-                                            attributes=header))
-                hdr_files.append(hname)
-            while len(writes) > 4:  # bounded: pages wait in memory for at most a few writes
-                writes.pop(0).result()
-            progress("color", p + 1, npages)
+            job = (p, page, filler.submit(fill, page))
+            if pending is not None:
+                tw = time.perf_counter()
+                covered = pending[2].result()
+                t_wait += time.perf_counter() - tw
+                finish(pending[0], pending[1], covered, writes)
+            pending = job
+        if pending is not None:
+            tw = time.perf_counter()
+            covered = pending[2].result()
+            t_wait += time.perf_counter() - tw
+            finish(pending[0], pending[1], covered, writes)
         for w in writes:
             w.result()  # re-raises a failed write
     store.close()
-    return files, hdr_files, t_pack
+    return files, hdr_files, sum(t_fill), t_wait
 
 
 def _report(scene, layout, renderer, opts, page_cover, files, hdr_files, kept, colourer,
