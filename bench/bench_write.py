@@ -6,7 +6,8 @@
   once reported success for a PNG truncated by ENOSPC);
 * ``isal``: ``write_image(..., png="fast")`` as the bake calls it for its 8-bit pages
   (``gpubake.exchange.png``: the same up filter, ISA-L's deflate, Python's write);
-* ``zlib``: the same writer with the standard zlib at level 1 (its stand-in without ISA-L).
+* ``zlib``: the same writer with the standard zlib at level 1 (its stand-in without ISA-L);
+* ``small``: ``write_image(..., png="small")`` (OpenImageIO, zlib 6, adaptive filters).
 
     python bench/bench_write.py [--repeat 7] [--size 2048]       # a synthetic page
     python bench/bench_write.py --pages OUT [--limit 16]         # a bake's own atlas pages
@@ -97,7 +98,10 @@ def main() -> None:
         with atomic_file(path) as f:
             f.write(png.encode_png(img, deflater=zlib, level=1))
 
-    ways = {"direct": direct, "memfd": memfd, "isal": isal, "zlib": zlib1}
+    def small(path, img):
+        images.write_image(path, img, "small")
+
+    ways = {"direct": direct, "memfd": memfd, "isal": isal, "zlib": zlib1, "small": small}
     pages = _pages(a)
     times = {w: [[] for _ in pages] for w in ways}
     sizes = {w: 0 for w in ways}

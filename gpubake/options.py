@@ -144,8 +144,8 @@ SPECS: tuple[Spec, ...] = (
          "as Radiance falsecolor -i)", choices=FC_QUANTITIES, group="false"),
     Spec("hdr", "bool", False, "also write atlas_NNN.exr (linear L, float32 RGB + coverage "
          "alpha)"),
-    Spec("png", "str", "fast", "atlas PNG encoding: fast (zlib 1, up filter; default) or "
-         "small (zlib 6, adaptive filters: ~17 % smaller, ~7x slower to write)",
+    Spec("png", "str", "fast", "atlas PNG encoding: fast (up filter, ISA-L deflate; "
+         "default) or small (zlib 6, adaptive filters: ~17 % smaller, ~20x slower to write)",
          choices=tuple(PNG_COMPRESSION)),
     Spec("viewer_assets", "str", None, "html: folder of the npm packages x_ite and three at "
          "the pinned versions (an `npm install` folder or its node_modules); the page's "

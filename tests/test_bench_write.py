@@ -21,7 +21,7 @@ def _run(*args):
 def test_bench_write_synthetic_and_pages(tmp_path):
     out = _run("--repeat", "1", "--size", "64")
     assert "every way decodes to the page's pixels: True" in out
-    for way in ("direct", "memfd", "isal", "zlib"):
+    for way in ("direct", "memfd", "isal", "zlib", "small"):
         assert f"| {way} |" in out
     from gpubake.exchange.images import write_image
 
