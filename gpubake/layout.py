@@ -656,7 +656,9 @@ def _chart_keys(scene: Scene, charts: Charts, cw: np.ndarray, ch: np.ndarray,
     cand = sig_n[sig_id.reshape(-1)] > 1
     if not cand.any():
         return out
-    sel = cand[charts.chart]
+    # the candidates' faces, grouped by chart (stable: in face order within a chart)
+    sel = np.flatnonzero(cand[charts.chart])
+    sel = sel[np.argsort(charts.chart[sel], kind="stable")]
     charts = Charts(tri=charts.tri[sel], side=charts.side[sel], chart=charts.chart[sel],
                     local=local[sel], ext=charts.ext, density=charts.density,
                     textured=charts.textured)
@@ -669,12 +671,10 @@ def _chart_keys(scene: Scene, charts: Charts, cw: np.ndarray, ch: np.ndarray,
                           backe.reshape(-1, 9).view(np.uint32),
                           uv0.reshape(-1, 6).astype(np.float32).view(np.uint32),
                           scene.material[charts.tri][:, None].astype(np.uint32)], axis=1)
-    order = np.argsort(charts.chart, kind="stable")
-    bounds = np.searchsorted(charts.chart[order], np.arange(charts.count + 1))
+    bounds = np.searchsorted(charts.chart, np.arange(charts.count + 1))
     keys: dict[bytes, int] = {}
-    recs = rec[order]
     for c in np.nonzero(cand)[0]:
-        h = hashlib.blake2b(recs[bounds[c]:bounds[c + 1]].tobytes(), digest_size=16)
+        h = hashlib.blake2b(rec[bounds[c]:bounds[c + 1]].tobytes(), digest_size=16)
         h.update(np.array([cw[c], ch[c]], np.int64).tobytes())
         out[c] = keys.setdefault(h.digest(), c)
     return out
@@ -794,7 +794,9 @@ def uv0_offset(uv0: np.ndarray, wrap_s: np.ndarray, wrap_t: np.ndarray) -> np.nd
     """
     from .stages import WRAP_PERIOD
 
-    lo = np.floor(uv0.min(axis=1))  # (F, 2)
+    # (F, 2); the corners' minimum written out (min(axis=1) over 3 strided corners is
+    # several times slower, for the same values)
+    lo = np.floor(np.minimum(np.minimum(uv0[:, 0], uv0[:, 1]), uv0[:, 2]))
     off = np.zeros_like(lo)
     for k, wrap in enumerate((wrap_s, wrap_t)):
         per = np.zeros(lo.shape[0])  # 0: no shift (CLAMP_TO_EDGE, untextured faces)

@@ -49,12 +49,13 @@ def texture_pixel_coords(uv0: np.ndarray, size: tuple[int, int], wrap: tuple[int
     Returns (local (F, 3, 2) float64, base (F, 2) int32).
     """
     x = np.asarray(uv0, np.float64) * np.asarray(size, np.float64) - 0.5
-    base = np.floor(x.min(axis=1))
+    base = np.floor(np.minimum(np.minimum(x[:, 0], x[:, 1]), x[:, 2]))  # not min(axis=1):
+    # a reduction over 3 strided corners is ~10x slower for the same values
     local = x - base[:, None, :]
     for a in (0, 1):
         n = float(size[a])
         if wrap[a] == CLAMP_TO_EDGE:
-            span = np.ceil(local[:, :, a].max(axis=1))
+            span = np.ceil(np.maximum(np.maximum(local[:, 0, a], local[:, 1, a]), local[:, 2, a]))
             base[:, a] = np.clip(base[:, a], np.maximum(-(span + 2), -(2.0 ** 31 - 1)), n + 1)
         else:
             base[:, a] = np.mod(base[:, a], n * WRAP_PERIOD[wrap[a]])
