@@ -145,7 +145,7 @@ SPECS: tuple[Spec, ...] = (
     Spec("hdr", "bool", False, "also write atlas_NNN.exr (linear L, float32 RGB + coverage "
          "alpha)"),
     Spec("png", "str", "fast", "atlas PNG encoding: fast (up filter, ISA-L deflate; "
-         "default) or small (zlib 6, adaptive filters: ~17 % smaller, ~20x slower to write)",
+         "default) or small (zlib 6, adaptive filters: ~13 % smaller, ~18x slower to write)",
          choices=tuple(PNG_COMPRESSION)),
     Spec("viewer_assets", "str", None, "html: folder of the npm packages x_ite and three at "
          "the pinned versions (an `npm install` folder or its node_modules); the page's "

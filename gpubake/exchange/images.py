@@ -83,9 +83,9 @@ def decode_image(data: bytes, ext: str) -> np.ndarray:
 
 #: PNG encodings by name: (zlib level, libpng filter bit mask, 0 = libpng's adaptive
 #: choice) for OpenImageIO.  8-bit "fast" pages go through :mod:`gpubake.exchange.png`
-#: instead (the same up filter, ISA-L's deflate: 0.05 - 0.11 s a 2048^2 page against
-#: libpng's 0.33 - 0.52 s, sizes within 3 %); "small": 1.6 s and 3.9 MB for 4.7 MB
-#: (level 3 adaptive: 0.52 s, 4.2 MB). BENCHMARKS.md sections 1 and 10.
+#: instead (the same up filter, ISA-L's deflate: 0.09 - 0.13 s a 2048^2 page against
+#: libpng's 0.27 - 0.43 s, sizes +1.5 %); "small": ~18x "fast"'s time for files ~13 %
+#: smaller (bench/bench_write.py on the 1M building's pages, BENCHMARKS.md section 10).
 PNG_COMPRESSION = {"fast": (1, 0x20), "small": (6, 0)}  # 0x20 = PNG_FILTER_UP
 
 
