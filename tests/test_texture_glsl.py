@@ -87,8 +87,9 @@ def test_wrap_pair_matches_python(ctx, gl_session):
         vao.render(moderngl.TRIANGLES, vertices=3)
         got = np.frombuffer(out.read(), np.int32).reshape(-1, 2)[: len(cases)]
     finally:
-        for obj in (vao, fbo, out, tex, prog):
-            obj.release()
+        # through the session: framebuffer 0 is bound before the bound fbo goes (moderngl
+        # re-binds its bound framebuffer after creating the next one: a deleted name)
+        gl_session.release_objects(vao, fbo, out, tex, prog)
     want = np.array([_expected(int(i), int(n), int(m)) for i, n, m in cases], np.int32)
     bad = np.flatnonzero((got != want).any(axis=1))
     assert bad.size == 0, [(tuple(cases[k]), tuple(got[k]), tuple(want[k])) for k in bad[:10]]
