@@ -346,7 +346,13 @@ def _pass_write(layout, store: PageStore, colourer, stage: Path, opts: BakeOptio
         t_fill.append(time.perf_counter() - tp)
         return covered
 
-    def finish(p: int, page: np.ndarray, covered: np.ndarray, writes: list) -> None:
+    def finish(job: tuple) -> None:
+        # page p's gutter filled (waiting for the filler), then coloured and queued
+        nonlocal t_wait
+        p, page, filled = job
+        tw = time.perf_counter()
+        covered = filled.result()
+        t_wait += time.perf_counter() - tw
         img = colourer(page, covered)  # RGB of the RGBA page (no 3-of-4 copy on GL)
         name = f"atlas_{p:03d}.png"
         writes.append(writer.submit(write_image, str(stage / name), img, opts.png))
@@ -370,25 +376,19 @@ def _pass_write(layout, store: PageStore, colourer, stage: Path, opts: BakeOptio
     # colours page p (GL), a filler fills page p's gutter meanwhile, a writer encodes the
     # pages (zlib, ISA-L and NumPy release the GIL); pages in order, at most two float
     # pages in flight besides the store's
+    writes: list = []
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="gpubake-write") as writer, \
             ThreadPoolExecutor(max_workers=1, thread_name_prefix="gpubake-fill") as filler:
-        writes: list = []
         pending = None
         for p in range(npages):
             page = store.get_rgba(p)  # (H, W, 4): L and the owner's bits
             store.drop(p)  # memory back as the pages are written; the array is ours now
             job = (p, page, filler.submit(fill, page))
             if pending is not None:
-                tw = time.perf_counter()
-                covered = pending[2].result()
-                t_wait += time.perf_counter() - tw
-                finish(pending[0], pending[1], covered, writes)
+                finish(pending)
             pending = job
         if pending is not None:
-            tw = time.perf_counter()
-            covered = pending[2].result()
-            t_wait += time.perf_counter() - tw
-            finish(pending[0], pending[1], covered, writes)
+            finish(pending)
         for w in writes:
             w.result()  # re-raises a failed write
     store.close()

@@ -24,7 +24,7 @@ try:  # ISA-L's deflate: a dependency, but a missing wheel must not break an ins
 
     DEFLATE = "isal"
     _LEVEL = 2
-except ImportError:  # pragma: no cover - exercised by tests through use_zlib()
+except ImportError:  # pragma: no cover - tests pass deflater=zlib to encode_png
     _deflater = zlib
     DEFLATE = "zlib"
     _LEVEL = 1

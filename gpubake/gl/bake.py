@@ -323,7 +323,7 @@ class GLBaker:
         if tex is None:
             tex = self._hints[size] = self.ctx.texture(size, 1, dtype="i4")
             tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
-        tex.write(np.add(owner_hint, 1, dtype=np.int32).tobytes())
+        tex.write(np.add(owner_hint, 1, dtype=np.int32))  # the array itself: no bytes copy
         return tex
 
     def _shrinkable(self, xy: np.ndarray) -> np.ndarray:
