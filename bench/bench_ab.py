@@ -34,7 +34,10 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
-STAGES = ("load", "layout", "bake", "color", "minimise", "pack", "export")
+if str(HERE) not in sys.path:
+    sys.path.insert(0, str(HERE))
+
+from bench_bake import STAGES  # noqa: E402  (report.json's stage timings)
 
 
 def git(*args: str) -> str:

@@ -32,10 +32,8 @@ for p in (ROOT, HERE):
     if str(p) not in sys.path:
         sys.path.insert(0, str(p))
 
-from bench_bake import machine, set_lp_threads  # noqa: E402
+from bench_bake import STAGES, machine, set_lp_threads  # noqa: E402
 from bench_floor import bake_cli, hall_scene  # noqa: E402
-
-STAGES = ("load", "layout", "bake", "color", "minimise", "pack", "export")
 
 
 def probe() -> float:
