@@ -903,8 +903,7 @@ def _corner_inputs(scene: Scene, tri: np.ndarray, side: np.ndarray):
 def page_faces(layout: Layout, page: int) -> slice:
     """The contiguous slice of the faces baked on ``page`` (faces are sorted by page,
     baked faces first; duplicates of deduplicated charts are not drawn)."""
-    key = layout.face_page.astype(np.int64) * 2 + (~layout.face_baked)
-    lo, hi = np.searchsorted(key, [2 * page, 2 * page + 1])
+    lo, hi = layout.page_face_bounds[page]
     return slice(int(lo), int(hi))
 
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Protocol
 
 import numpy as np
@@ -228,6 +229,16 @@ class Layout:
     @property
     def face_count(self) -> int:
         return int(self.face_tri.shape[0])
+
+    @cached_property
+    def page_face_bounds(self) -> np.ndarray:
+        """(P, 2) int64: each page's baked faces are ``bounds[p, 0] .. bounds[p, 1] - 1``
+        (faces sorted by page, baked faces first). Computed once per layout: a search over
+        every face per page draw cost seconds at 4M faces."""
+        baked = np.ones(self.face_count, bool) if self.face_baked is None else self.face_baked
+        key = self.face_page.astype(np.int64) * 2 + (~baked)
+        pages = np.arange(self.page_count, dtype=np.int64) * 2
+        return np.stack([np.searchsorted(key, pages), np.searchsorted(key, pages + 1)], axis=1)
 
 
 @dataclass(frozen=True)
