@@ -14,38 +14,6 @@
 //     gpubake.reference; outside it is computed in double from exact inputs, and
 //     only the depth buffer's 24-bit quantisation makes distances closer than
 //     0.75 * 2^-23 texel equal (then too the first drawn face wins).
-#ifdef DEFERRED
-// The redraw given the first draw's owner map, without triangles (gpubake.gl.bake:
-// quads over the tiles a draw group's faces touch): each texel's owning face is read
-// from the owner map and its data from the storage buffers below (the group's faces in
-// draw order, as the vertex attributes of the triangle draw), into the same variables
-// the geometry shader's flat outputs fill; the arithmetic is the OWNED draw's.
-uniform isampler2D u_owner;  // face index + 1 per texel (0 = not covered)
-uniform int u_face_base;     // global index of the group's first face
-uniform int u_face_count;    // faces in the group
-layout(std430, binding = 0) readonly buffer FaceXY { vec2 d_xy[]; };     // 3 per face
-layout(std430, binding = 1) readonly buffer FaceEp { float d_ep[]; };    // 9 per face
-layout(std430, binding = 2) readonly buffer FaceInt { int d_int[]; };    // mat, base s, t
-#ifdef TRANSMISSIVE
-layout(std430, binding = 3) readonly buffer FaceEn { float d_en[]; };    // 9 per face
-#endif
-#ifdef TEXTURED
-layout(std430, binding = 4) readonly buffer FaceUV { dvec2 d_uv[]; };    // 3 per face
-#endif
-vec2 g_p[3];
-vec3 g_ep[3];
-#ifdef TRANSMISSIVE
-vec3 g_en[3];
-#endif
-#ifdef TEXTURED
-dvec2 g_uv[3];
-ivec2 g_uvbase;
-uniform sampler2D u_tex;
-uniform ivec2 u_wrap;
-#endif
-int g_face;
-int g_mat;
-#else
 flat in vec2 g_p[3];
 flat in vec3 g_ep[3];
 #ifdef TRANSMISSIVE
@@ -59,9 +27,8 @@ uniform ivec2 u_wrap;  // GL wrap enums for s and t
 #endif
 flat in int g_face;
 flat in int g_mat;
-#endif
 
-#if defined(OWNED) && !defined(DEFERRED)
+#ifdef OWNED
 // the page's owner map from an earlier draw of the same faces (face index + 1 per texel,
 // 0 = not covered): every fragment but the owner's is discarded, so the coverage test,
 // the ownership distance and the depth test are not needed
@@ -170,25 +137,7 @@ dvec3 bary_dp(dvec2 a, dvec2 b, dvec2 c, vec3 w) {
 
 void main() {
     vec2 c = gl_FragCoord.xy;  // texel centre (i + 0.5, j + 0.5)
-#ifdef DEFERRED
-    g_face = texelFetch(u_owner, ivec2(c), 0).r - 1;
-    int k = g_face - u_face_base;
-    if (k < 0 || k >= u_face_count) discard;  // not covered, or another group's face
-    for (int j = 0; j < 3; ++j) {
-        g_p[j] = d_xy[3 * k + j];
-        g_ep[j] = vec3(d_ep[9 * k + 3 * j], d_ep[9 * k + 3 * j + 1], d_ep[9 * k + 3 * j + 2]);
-#ifdef TRANSMISSIVE
-        g_en[j] = vec3(d_en[9 * k + 3 * j], d_en[9 * k + 3 * j + 1], d_en[9 * k + 3 * j + 2]);
-#endif
-#ifdef TEXTURED
-        g_uv[j] = d_uv[3 * k + j];
-#endif
-    }
-    g_mat = d_int[3 * k];
-#ifdef TEXTURED
-    g_uvbase = ivec2(d_int[3 * k + 1], d_int[3 * k + 2]);
-#endif
-#elif defined(OWNED)
+#ifdef OWNED
     if (texelFetch(u_owner, ivec2(c), 0).r != g_face + 1) discard;
 #endif
     vec2 r0 = g_p[0] - c, r1 = g_p[1] - c, r2 = g_p[2] - c;

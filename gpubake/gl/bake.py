@@ -185,44 +185,6 @@ def shrinkable_edges(xy: np.ndarray) -> np.ndarray:
 #: page sizes whose render targets a GLBaker (and a GLColour) keeps
 TARGET_SIZES = 2
 
-#: tile size (texels) of the quads a deferred redraw draws (:func:`tile_quads`)
-QUAD_TILE = 32
-
-
-def tile_quads(xy: np.ndarray, size: tuple[int, int], tile: int = QUAD_TILE) -> np.ndarray:
-    """Triangles covering every ``tile`` x ``tile`` cell of a page that the faces' boxes,
-    grown by one texel, touch: (V, 2) float32 page coordinates, two triangles per run of
-    touched cells along a row (a deferred redraw's fragments: every texel a face owns is
-    within half a texel of it, so inside its grown box).
-
-    xy: (F, 3, 2) float32 page coordinates; size: the page's (width, height)."""
-    w, h = int(size[0]), int(size[1])
-    nx, ny = -(-w // tile), -(-h // tile)
-    xy = np.asarray(xy, np.float64)
-    if xy.shape[0] == 0:
-        return np.zeros((0, 2), np.float32)
-    lo = np.minimum(np.minimum(xy[:, 0], xy[:, 1]), xy[:, 2]) - 1.0
-    hi = np.maximum(np.maximum(xy[:, 0], xy[:, 1]), xy[:, 2]) + 1.0
-    top = np.array([nx - 1, ny - 1])
-    t0 = np.clip(np.floor(lo / tile), 0, top).astype(np.int64)
-    t1 = np.clip(np.floor(hi / tile), 0, top).astype(np.int64)
-    # the boxes' cells marked through a 2-D difference array and its prefix sums
-    stride = nx + 1
-    diff = np.zeros((ny + 1) * stride)
-    for (yi, xi), sign in ((((t0[:, 1]), t0[:, 0]), 1.0), ((t0[:, 1], t1[:, 0] + 1), -1.0),
-                           ((t1[:, 1] + 1, t0[:, 0]), -1.0),
-                           ((t1[:, 1] + 1, t1[:, 0] + 1), 1.0)):
-        diff += np.bincount(yi * stride + xi, minlength=diff.size) * sign
-    mask = diff.reshape(ny + 1, stride).cumsum(0).cumsum(1)[:ny, :nx] > 0.5
-    edges = np.diff(np.pad(mask, ((0, 0), (1, 1))).astype(np.int8), axis=1)
-    row, x0 = np.nonzero(edges == 1)
-    _, x1 = np.nonzero(edges == -1)  # the same rows, in the same order
-    xa, xb = x0 * tile, np.minimum(x1 * tile, w)
-    ya, yb = row * tile, np.minimum((row + 1) * tile, h)
-    quads = np.stack([np.stack([xa, ya], 1), np.stack([xb, ya], 1), np.stack([xb, yb], 1),
-                      np.stack([xa, ya], 1), np.stack([xb, yb], 1), np.stack([xa, yb], 1)], 1)
-    return quads.reshape(-1, 2).astype(np.float32)
-
 _DTYPES = {"f": np.float32, "f8": np.float64, "i": np.int32}
 
 
@@ -342,9 +304,6 @@ class GLBaker:
         return self.bake_page(index, size, faces, first_face)
 
     accepts_owner_hint = True  # see stages.PageBaker
-    #: redraws given an owner map drawn as quads (DEFERRED) rather than as the faces'
-    #: triangles (OWNED); the same bits either way (bench/bench_redraw.py times both)
-    deferred_redraw = True
 
     def variant(self, mat: Material) -> dict[str, object]:
         return {f: True for f in mat.features()}
@@ -413,9 +372,6 @@ class GLBaker:
         else:
             starts = ends = np.zeros(0, int)
         mtab = self._material_table()
-        if hint_tex is not None and self.deferred_redraw:
-            self._draw_deferred(size, faces, first_face, starts, ends, hint_tex, mtab)
-            return self._read_page(index, size)
         # faces deep inside the page's faces: no conservative band
         shrink = self._shrinkable(faces.xy)
         for lo, hi in zip(starts, ends):
@@ -464,62 +420,6 @@ class GLBaker:
             self.draw_calls += 1
             vao.release()
             vbo.release()
-        return self._read_page(index, size)
-
-    def _draw_deferred(self, size, faces: FaceData, first_face: int, starts, ends,
-                       hint_tex: moderngl.Texture, mtab: moderngl.Texture) -> None:
-        """The redraw given an owner map (``DEFERRED``): per draw group, quads over the
-        tiles its faces touch (:func:`tile_quads`); each texel reads its owner from the
-        map and the face's data from storage buffers, then computes what the ``OWNED``
-        triangle draw computes. No geometry shader, no triangle set-up, one fragment per
-        texel: llvmpipe's cost follows the texels, not the faces."""
-        ctx = self.ctx
-        for lo, hi in zip(starts, ends):
-            mat = self.materials[int(faces.material[lo])]
-            defs = self.variant(mat)
-            defs["OWNED"] = defs["DEFERRED"] = True
-            prog = self.session.program("bake_quad.vert", "bake.frag", None, defs)
-            n = int(hi - lo)
-            ints = np.empty((n, 3), np.int32)
-            ints[:, 0] = faces.material[lo:hi]
-            bufs = [(0, faces.xy[lo:hi], np.float32), (1, faces.e_front[lo:hi], np.float32)]
-            if "TRANSMISSIVE" in defs:
-                bufs.append((3, faces.e_back[lo:hi], np.float32))
-            if "TEXTURED" in defs:
-                tex = self.textures[mat.texture]
-                local, base = texture_pixel_coords(faces.uv0[lo:hi], tex.size,
-                                                   (tex.wrap_s, tex.wrap_t))
-                bufs.append((4, local, np.float64))
-                ints[:, 1:] = base
-            else:
-                ints[:, 1:] = 0
-            bufs.append((2, ints, np.int32))
-            ssbos = []
-            for binding, arr, dt in bufs:
-                buf = ctx.buffer(np.ascontiguousarray(arr, dt))
-                buf.bind_to_storage_buffer(binding)
-                ssbos.append(buf)
-            vbo = ctx.buffer(tile_quads(faces.xy[lo:hi], size))
-            vao = ctx.vertex_array(prog, [(vbo, "2f", "in_xy")])
-            prog["u_page_size"].value = size
-            prog["u_face_base"].value = first_face + int(lo)
-            prog["u_face_count"].value = n
-            mtab.use(1)
-            prog["u_mats"].value = 1
-            hint_tex.use(2)
-            prog["u_owner"].value = 2
-            if "TEXTURED" in defs:
-                self._texture(mat.texture).use(0)
-                prog["u_tex"].value = 0
-                prog["u_wrap"].value = (tex.wrap_s, tex.wrap_t)
-            vao.render(moderngl.TRIANGLES)
-            self.draw_calls += 1
-            vao.release()
-            vbo.release()
-            for buf in ssbos:
-                buf.release()
-
-    def _read_page(self, index: int, size: tuple[int, int]) -> BakedPage:
         w, h = size
         self.session.finish()  # the draw, without the GIL: worker threads run meanwhile
         rgba = np.empty((h, w, 4), np.float32)  # writable: the pipeline reuses its alpha
