@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .graph import components
+from .graph import components, scatter_reduce
 from .stages import WRAP_PERIOD
 
 #: joined faces' unit normals have a dot product of at least this (~0.08 degrees)
@@ -209,12 +209,13 @@ def aligned_groups(pos: np.ndarray, uv0: np.ndarray, vid: np.ndarray,
         pred0 = np.einsum("ik,ikc->ic", basis[:, 0], coef[lab])
     fit = np.einsum("ijk,ikc->ijc", basis, coef[lab])
     res = np.zeros(ng)
-    np.maximum.at(res, lab, np.abs(sh - fit).max(axis=(1, 2)))
+    scatter_reduce(np.maximum, res, lab, np.abs(sh - fit).max(axis=(1, 2)))
     gmag = np.zeros(ng)
-    np.maximum.at(gmag, lab, np.abs(sh).max(axis=(1, 2)))
+    scatter_reduce(np.maximum, gmag, lab, np.abs(sh).max(axis=(1, 2)))
     allok = np.ones(ng, bool)
-    np.logical_and.at(allok, lab, ok)
-    np.logical_and.at(allok, lab, np.einsum("ij,ij->i", nhat, nhat[ref][lab]) >= GROUP_NORMAL_COS)
+    scatter_reduce(np.logical_and, allok, lab, ok)
+    scatter_reduce(np.logical_and, allok, lab,
+                   np.einsum("ij,ij->i", nhat, nhat[ref][lab]) >= GROUP_NORMAL_COS)
     m = np.transpose(coef[:, 1:, :], (0, 2, 1))  # (ng, 2, 2): px per metre along (s, t)
     sv = np.linalg.svd(m, compute_uv=False)
     area = np.bincount(lab, area_px, minlength=ng)

@@ -37,6 +37,7 @@ import numpy as np
 from .align import aligned_groups
 from .errors import LayoutError
 from .graph import components as _components
+from .graph import scatter_reduce as _scatter
 from .graph import weld as _weld
 from .procs import die_with_parent
 from .stages import FaceData, Layout, Scene, draw_groups
@@ -78,13 +79,16 @@ def _tri_area2(uv: np.ndarray) -> np.ndarray:
     return 0.5 * np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])
 
 
-def triangle_density(scene: Scene, opts: LayoutOptions) -> np.ndarray:
-    """(T,) float64 texels per metre each triangle asks for (the density rule)."""
+def triangle_density(scene: Scene, opts: LayoutOptions, a3: np.ndarray | None = None
+                     ) -> np.ndarray:
+    """(T,) float64 texels per metre each triangle asks for (the density rule); a3: the
+    triangles' areas when the caller has them (:func:`_tri_area3`)."""
     base = 1.0 / opts.texel_size
     dens = np.full(scene.triangle_count, base)
     if not opts.texture_density:
         return dens
-    a3 = _tri_area3(scene.positions)
+    if a3 is None:
+        a3 = _tri_area3(scene.positions)
     for mi, mat in enumerate(scene.materials):
         if mat.texture is None:
             continue
@@ -231,12 +235,14 @@ def _run_pools(jobs, opts, warnings, names, ctx, workers, fn=None):
     return [r if r is not None else (np.zeros((0, 3, 2)), np.zeros(0, np.int64)) for r in results]
 
 
-def _uv1_charts(uv1: np.ndarray, pos: np.ndarray, density: float) -> tuple[np.ndarray, np.ndarray]:
-    """Charts = connected islands of TEXCOORD_1; scaled so the chart has ``density``."""
+def _uv1_charts(uv1: np.ndarray, area3: np.ndarray, density: float
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Charts = connected islands of TEXCOORD_1; scaled so the chart has ``density``
+    (area3: the faces' 3-D areas)."""
     t = uv1.shape[0]
     _, inv = _weld(uv1.reshape(-1, 2))
     lab = _components(inv.reshape(t, 3), inv.max() + 1)
-    a3 = np.bincount(lab, _tri_area3(pos))
+    a3 = np.bincount(lab, area3)
     a2 = np.bincount(lab, _tri_area2(uv1))
     scale = density * np.sqrt(np.divide(a3, a2, out=np.zeros_like(a3), where=a2 > 0))
     return uv1 * scale[lab][:, None, None], lab
@@ -251,8 +257,8 @@ def _boxes(uv: np.ndarray, chart: np.ndarray, n: int) -> tuple[np.ndarray, np.nd
     lo, hi = uv[:, 0], uv[:, 0]
     for k in range(1, uv.shape[1]):
         lo, hi = np.minimum(lo, uv[:, k]), np.maximum(hi, uv[:, k])
-    np.minimum.at(cmin, chart, lo)
-    np.maximum.at(cmax, chart, hi)
+    _scatter(np.minimum, cmin, chart, lo)
+    _scatter(np.maximum, cmax, chart, hi)
     return cmin, cmax
 
 
@@ -448,7 +454,7 @@ def make_charts(scene: Scene, opts: LayoutOptions) -> Charts:
     """Faces and charts (xatlas per object, or TEXCOORD_1 islands) at full density."""
     warnings: list[str] = []
     a3 = _tri_area3(scene.positions)
-    dens_t = triangle_density(scene, opts)
+    dens_t = triangle_density(scene, opts, a3)
     from .pack import max_content_size
 
     limit = max_content_size(opts.atlas_size, opts.padding, opts.align)
@@ -496,7 +502,7 @@ def make_charts(scene: Scene, opts: LayoutOptions) -> Charts:
             jobs.append((p - p.reshape(-1, 3).mean(axis=0), density))
             job_obj.append((oi, keep, density))
         else:
-            uv, lab = _uv1_charts(scene.uv1[keep], scene.positions[keep], density)
+            uv, lab = _uv1_charts(scene.uv1[keep], a3[keep], density)
             tri_l.append(keep)
             uv_l.append(uv)
             chart_l.append(lab + nchart)
@@ -553,8 +559,8 @@ def make_charts(scene: Scene, opts: LayoutOptions) -> Charts:
         binv = binv.reshape(-1)
         same_c = np.ones(bc.size, bool)
         zero_c = np.ones(bc.size, bool)
-        np.logical_and.at(same_c, binv, same_f)
-        np.logical_and.at(zero_c, binv, zero_f)
+        _scatter(np.logical_and, same_c, binv, same_f)
+        _scatter(np.logical_and, zero_c, binv, zero_f)
         # a split chart's negative side shares its positive side's texels in every piece
         # or in none: its pieces' coordinates (mirrored or not) and rings stay in one frame
         pc, pinv = np.unique(parent[bc], return_inverse=True)
