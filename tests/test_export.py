@@ -612,3 +612,20 @@ def test_render_room(room):
     # the single-sided panel is seen from behind: gone with back-face culling
     _, ids2 = render(mesh, load_pages(mesh, folder), 160, 120, return_ids=True, cull_back=True)
     assert "panel" not in set(np.array(mesh.object_names)[mesh.object_id[ids2]].ravel())
+
+
+@pytest.mark.parametrize("scale", [10, 10**7, 2**40, 2**62])
+def test_packed_keys_keep_the_rows_order_and_equality(scale):
+    """The welding's keys: the same stable order as a lexsort of the columns, and equal
+    keys exactly for equal rows (wide columns fall back to the columns themselves)."""
+    rng = np.random.default_rng(scale % 97)
+    rows = rng.integers(-scale, scale, (3000, 5), dtype=np.int64)
+    rows[1000:1500] = rows[:500]  # repeated rows
+    rows[::7, 2] = rows[0, 2]  # repeated values in a column
+    keys = C.packed_keys(rows)
+    assert len(keys) <= 5 and (scale >= 2**40 or len(keys) < 5)
+    want = np.lexsort(rows.T[::-1])
+    got = np.lexsort(keys[::-1])
+    assert np.array_equal(want, got)
+    srt, ks = rows[want], np.stack([k[want] for k in keys], axis=1)
+    assert np.array_equal((srt[1:] != srt[:-1]).any(axis=1), (ks[1:] != ks[:-1]).any(axis=1))

@@ -187,6 +187,35 @@ class WeldedShape:
         return self.uv_q.astype(np.float64) * 10.0**-self.uv_decimals
 
 
+def packed_keys(rows: np.ndarray) -> list[np.ndarray]:
+    """(N, k) int64 rows as a few int64 keys, in order (equal rows <-> equal keys, and
+    the keys' lexicographic order is the rows'): each column minus its minimum, columns
+    packed side by side into keys of at most 62 bits. A row of the export's welding (3
+    quantised coordinates, 2 texture coordinates) packs into 2 keys: a lexsort of 2 keys
+    instead of 5, and 2 compares per row."""
+    rows = np.asarray(rows, np.int64)
+    if rows.shape[0] == 0:
+        return [rows[:, j] for j in range(rows.shape[1])]
+    lo = rows.min(axis=0)
+    span = rows.max(axis=0) - lo
+    bits = [int(v).bit_length() for v in span]
+    if (span < 0).any() or max(bits) > 62:  # a difference that overflows: the columns
+        return [rows[:, j] for j in range(rows.shape[1])]
+    keys: list[np.ndarray] = []
+    cur, used = None, 0
+    for j, b in enumerate(bits):
+        col = rows[:, j] - lo[j]
+        if cur is None or used + b > 62:
+            if cur is not None:
+                keys.append(cur)
+            cur, used = col, b
+        else:
+            cur = (cur << b) | col
+            used += b
+    keys.append(cur)
+    return keys
+
+
 def weld(
     positions: np.ndarray, uv: np.ndarray, pos_decimals: int, uv_decimals: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -200,11 +229,14 @@ def weld(
     tq = quantize(uv.reshape(-1, 2), uv_decimals)
     if f == 0:
         return pq, tq, np.zeros((0, 3), np.int64)
-    rows = np.concatenate([pq, tq], axis=1)
-    order = np.lexsort(rows.T[::-1])  # stable: equal rows keep their input order
-    srt = rows[order]
-    new = np.ones(order.size, bool)
-    new[1:] = (srt[1:] != srt[:-1]).any(axis=1)
+    keys = packed_keys(np.concatenate([pq, tq], axis=1))
+    # stable: equal rows keep their input order
+    order = np.argsort(keys[0], kind="stable") if len(keys) == 1 else np.lexsort(keys[::-1])
+    new = np.zeros(order.size, bool)
+    for k in keys:
+        ks = k[order]
+        new[1:] |= ks[1:] != ks[:-1]
+    new[0] = True
     group = np.cumsum(new) - 1  # sorted rank of each corner's row
     first = order[new]  # first corner of each distinct row
     # number the distinct rows by first use (keeps index locality for viewers)
@@ -223,12 +255,15 @@ def shape_chunks(mesh: ExportMesh, chunk_faces: int = 20000) -> list[tuple[int, 
     if chunk_faces < 1:
         raise ValueError(f"chunk_faces must be >= 1, got {chunk_faces}")
     page = np.asarray(mesh.page, dtype=np.int64)
+    if page.size == 0:
+        return []
     obj = np.asarray(mesh.object_id, dtype=np.int64)
     order = np.lexsort((np.arange(page.size), obj, page))
     out = []
     sp = page[order]
-    for p in np.unique(sp):
-        faces = order[sp == p]
+    cuts = np.flatnonzero(np.concatenate([[True], sp[1:] != sp[:-1], [True]]))
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        p, faces = sp[a], order[a:b]
         for s in range(0, faces.size, chunk_faces):
             out.append((int(p), faces[s : s + chunk_faces]))
     return out
