@@ -41,6 +41,7 @@ from .graph import scatter_reduce as _scatter
 from .graph import weld as _weld
 from .procs import die_with_parent
 from .stages import FaceData, Layout, Scene, draw_groups
+from .threads import ordered_map, thread_count
 
 
 @dataclass(frozen=True)
@@ -466,11 +467,15 @@ def make_charts(scene: Scene, opts: LayoutOptions) -> Charts:
     nchart = 0
     jobs, job_obj = [], []
     align = opts.texture_align and opts.texture_density
-    for oi, info in enumerate(scene.meshes):
+    def mesh_charts(oi: int):
+        # one object's charts: [(faces, uv, chart labels from 0, densities, aligned)] in
+        # chart order, and its xatlas job (None: it has TEXCOORD_1 or nothing is left)
+        info = scene.meshes[oi]
         sl = slice(info.first_triangle, info.first_triangle + info.triangle_count)
         keep = np.nonzero(a3[sl] > 0)[0] + info.first_triangle
+        parts: list[tuple] = []
         if keep.size == 0:
-            continue
+            return parts, None
         mat = scene.materials[info.material]
         if align and mat.texture is not None and info.has_uv0:
             # planar patches with an affine TEXCOORD_0: the texture's own texel grid
@@ -486,29 +491,32 @@ def make_charts(scene: Scene, opts: LayoutOptions) -> Charts:
                 part=island)
             got = lab >= 0
             if got.any():
-                tri_l.append(keep[got])
-                uv_l.append(px[got])
-                chart_l.append(lab[got] + nchart)
-                dens_l.append(dens)
-                al_l.append(np.ones(dens.size, bool))
-                nchart += dens.size
+                parts.append((keep[got], px[got], lab[got], dens, True))
                 keep = keep[~got]
                 if keep.size == 0:
-                    continue
+                    return parts, None
         density = float(dens_t[keep].max())
         if not info.has_uv1:
             # centre the object: float32 in xatlas must not lose world offsets of 1e6 m
             p = scene.positions[keep]
-            jobs.append((p - p.reshape(-1, 3).mean(axis=0), density))
-            job_obj.append((oi, keep, density))
-        else:
-            uv, lab = _uv1_charts(scene.uv1[keep], a3[keep], density)
-            tri_l.append(keep)
+            return parts, ((p - p.reshape(-1, 3).mean(axis=0), density), (oi, keep, density))
+        uv, lab = _uv1_charts(scene.uv1[keep], a3[keep], density)
+        parts.append((keep, uv, lab, np.full(lab.max() + 1, density), False))
+        return parts, None
+
+    # objects on a few threads (NumPy releases the GIL), their charts numbered in order
+    for parts, job in ordered_map(mesh_charts, range(len(scene.meshes)),
+                                  thread_count(opts.workers)):
+        for faces, uv, lab, dens, is_aligned in parts:
+            tri_l.append(faces)
             uv_l.append(uv)
             chart_l.append(lab + nchart)
-            dens_l.append(np.full(lab.max() + 1, density))
-            al_l.append(np.zeros(lab.max() + 1, bool))
-            nchart += lab.max() + 1
+            dens_l.append(dens)
+            al_l.append(np.full(dens.size, is_aligned))
+            nchart += dens.size
+        if job is not None:
+            jobs.append(job[0])
+            job_obj.append(job[1])
     if jobs:
         res = _run_xatlas(jobs, opts, warnings, [scene.meshes[o].name for o, _, _ in job_obj])
         for (_oi, keep, density), (uv, lab) in zip(job_obj, res):

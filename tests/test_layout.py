@@ -232,3 +232,19 @@ def test_dedupe_keeps_charts_whose_texture_lookups_differ(tmp_path, wrap, shared
     lay = L.make_layout(scene, opts)
     assert lay.chart_rect.shape[0] == 2
     assert (lay.chart_rep[1] == 0) == shared, lay.chart_rep
+
+
+def test_objects_on_threads_give_the_same_layout(room_path):
+    """make_charts works on the objects on a few threads (gpubake.threads): the charts
+    are numbered in object order, so one thread and several give the same arrays."""
+    from dataclasses import fields
+
+    scene = load_gltf(room_path)
+    one = L.make_charts(scene, L.LayoutOptions(workers=1))
+    many = L.make_charts(scene, L.LayoutOptions(workers=3))
+    for f in fields(one):
+        a, b = getattr(one, f.name), getattr(many, f.name)
+        if isinstance(a, np.ndarray):
+            assert a.dtype == b.dtype and np.array_equal(a, b), f.name
+        else:
+            assert a == b, f.name

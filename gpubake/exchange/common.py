@@ -11,6 +11,8 @@
   :mod:`gpubake.render`.
 * :func:`atomic_output` writes a file under a temporary name in the same folder
   and renames it into place (never a half-written scene).
+* The per-shape work (welding, number text) runs on a few threads, results in
+  order (:func:`gpubake.threads.ordered_map`).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..stages import Camera, ExportMesh
+from ..threads import ordered_map
 
 #: relative precision of positions: 1e-5 of the scene's largest extent
 POSITION_REL_PRECISION = 1e-5
@@ -278,13 +281,15 @@ def welded_shapes(
     pos = np.asarray(mesh.positions, dtype=np.float64)
     uv = np.asarray(mesh.page_uv, dtype=np.float64)
     pd = position_decimals(scene_extent(pos), rel_precision)
-    shapes = []
-    for p, faces in shape_chunks(mesh, chunk_faces):
+
+    def one(chunk: tuple[int, np.ndarray]) -> WeldedShape:
+        p, faces = chunk
         w, h = (int(x) for x in mesh.page_sizes[p])
         ud = texcoord_decimals(max(w, h))
         pq, tq, tris = weld(pos[faces], uv[faces], pd, ud)
-        shapes.append(WeldedShape(p, faces, pq, tq, tris, pd, ud))
-    return shapes
+        return WeldedShape(p, faces, pq, tq, tris, pd, ud)
+
+    return list(ordered_map(one, shape_chunks(mesh, chunk_faces)))
 
 
 # ---------------------------------------------------------------- cameras

@@ -45,6 +45,7 @@ from collections.abc import Iterator
 import numpy as np
 
 from ..stages import ExportMesh
+from ..threads import ordered_map
 from . import common as C
 
 
@@ -140,9 +141,14 @@ def classic_text(
         field = "enabled" if x3d else "collide"
         yield f"Collision {{\n  {field} FALSE\n  children [\n"
         indent = "  "
-    defined: set[int] = set()
+    # the first shape of each page DEFines its appearance, the others USE it
+    seen: set[int] = set()
+    define = []
     for s in shapes:
-        yield _shape_text(mesh, s, defined, solid, indent)
+        define.append(s.page not in seen)
+        seen.add(s.page)
+    yield from ordered_map(lambda a: _shape_text(mesh, a[0], a[1], solid, indent),
+                             zip(shapes, define))
     if not collision:
         yield "  ]\n}\n"
 
@@ -157,13 +163,12 @@ def appearance_name(page: int) -> str:
 
 
 def _shape_text(
-    mesh: ExportMesh, s: C.WeldedShape, defined: set[int], solid: bool, ind: str
+    mesh: ExportMesh, s: C.WeldedShape, define: bool, solid: bool, ind: str
 ) -> str:
     name = appearance_name(s.page)
-    if s.page in defined:
+    if not define:
         app = f"USE {name}"
     else:
-        defined.add(s.page)
         url = C.vrml_string(C.url_of(mesh.page_files[s.page]))
         app = (
             f"DEF {name} Appearance {{\n{ind}    texture ImageTexture {{ url {url} "
