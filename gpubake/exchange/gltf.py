@@ -27,6 +27,7 @@ from ..stages import (
     Scene,
     Texture,
 )
+from ..threads import ordered_map
 from .container import Container, count_paths, read_container, scene_roots
 from .images import decode_image
 
@@ -430,25 +431,33 @@ def assemble_scene(path: str, pieces: list[dict[str, np.ndarray]], mesh_of: list
     triangles."""
     if not pieces:
         raise SceneDataError(f"{path}: the scene has no triangle primitives")
+    textured = [materials[mi].textured for mi in material_of]
+
+    def degenerate(k: int) -> tuple[int, int]:
+        # piece k's triangles of zero 3-D area (relative to their size) and, when
+        # textured, of zero TEXCOORD_0 area
+        pos = pieces[k]["positions"]
+        e1 = pos[:, 1] - pos[:, 0]
+        e2 = pos[:, 2] - pos[:, 0]
+        a3 = np.linalg.norm(_cross(e1, e2), axis=1)
+        scale = np.maximum(np.linalg.norm(e1, axis=1), np.linalg.norm(e2, axis=1))
+        deg3 = int(np.count_nonzero(a3 <= 1e-12 * scale * scale))
+        if not textured[k]:
+            return deg3, 0
+        uv = pieces[k]["uv0"]
+        d1 = uv[:, 1] - uv[:, 0]
+        d2 = uv[:, 2] - uv[:, 0]
+        return deg3, int(np.count_nonzero(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0] == 0))
+
+    counts_deg = list(ordered_map(degenerate, range(len(pieces))))
+    deg3 = sum(d for d, _ in counts_deg)
+    deg_uv0 = sum(u for _, u in counts_deg)
     positions = np.concatenate([p["positions"] for p in pieces])
     uv0 = np.concatenate([p["uv0"] for p in pieces])
     uv1 = np.concatenate([p["uv1"] for p in pieces])
-    e1 = positions[:, 1] - positions[:, 0]
-    e2 = positions[:, 2] - positions[:, 0]
-    a3 = np.linalg.norm(_cross(e1, e2), axis=1)
-    scale = np.maximum(np.linalg.norm(e1, axis=1), np.linalg.norm(e2, axis=1))
-    deg3 = int(np.count_nonzero(a3 <= 1e-12 * scale * scale))
-
-    def _uv_area(uv: np.ndarray) -> np.ndarray:
-        d1 = uv[:, 1] - uv[:, 0]
-        d2 = uv[:, 2] - uv[:, 0]
-        return np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])
-
     counts = [p["positions"].shape[0] for p in pieces]
     mat_arr = np.concatenate([np.full(n, mi, np.int32) for n, mi in zip(counts, material_of)])
     mesh_arr = np.concatenate([np.full(n, k, np.int32) for n, k in zip(counts, mesh_of)])
-    textured_tri = np.array([m.textured for m in materials], bool)[mat_arr]
-    deg_uv0 = int(np.count_nonzero(textured_tri & (_uv_area(uv0) == 0)))
     return Scene(
         path=str(path), positions=positions, uv0=uv0, uv1=uv1,
         e_pos=np.concatenate([p["e_pos"] for p in pieces]),
@@ -504,9 +513,8 @@ def load_gltf(path: str | os.PathLike) -> Scene:
                                  "textured but the primitive has no TEXCOORD_0")
         if tex_of[mi] >= 0:
             used_tex.setdefault(tex_of[mi], len(used_tex))
-        piece = place_primitive(data, tri, m)  # to world space
-        t = piece["positions"].shape[0]
-        pieces.append(piece)
+        t = tri.shape[0]
+        pieces.append((data, tri, m))  # placed below, on a few threads
         material_of.append(mi)
         nname = node.get("name")
         infos.append(MeshInfo(
@@ -527,6 +535,9 @@ def load_gltf(path: str | os.PathLike) -> Scene:
                      self_luminance=mm.self_luminance,
                      texture=remap.get(tex_of[i]) if tex_of[i] >= 0 else None,
                      double_sided=mm.double_sided) for i, mm in enumerate(mats)]
-    return assemble_scene(where_file, pieces, list(range(len(infos))), material_of, infos,
+    # to world space, the primitives on a few threads (NumPy's gathers release the GIL)
+    placed = list(ordered_map(lambda a: place_primitive(*a), pieces))
+    del pieces
+    return assemble_scene(where_file, placed, list(range(len(infos))), material_of, infos,
                           mats, textures, camera=_camera(doc, walked), skipped=tuple(skipped),
                           source_files=tuple(dict.fromkeys(doc.files)))
