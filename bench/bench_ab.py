@@ -51,19 +51,10 @@ def same_outputs(a: Path, b: Path) -> bool:
 
 
 def _pixels(path: Path) -> bytes | None:
-    import OpenImageIO as oiio
+    from gpubake.exchange.images import read_uint8
 
-    config = oiio.ImageSpec()
-    config.attribute("oiio:UnassociatedAlpha", 1)
-    inp = oiio.ImageInput.open(str(path), config)
-    if inp is None:
-        oiio.geterror()  # read (and so cleared): not printed at exit
-        return None
-    try:
-        a = inp.read_image(format="uint8")
-        return None if a is None else repr(a.shape).encode() + a.tobytes()
-    finally:
-        inp.close()
+    a = read_uint8(path)
+    return None if a is None else repr(a.shape).encode() + a.tobytes()
 
 
 def compare_outputs(a: Path, b: Path) -> str:

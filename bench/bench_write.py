@@ -30,7 +30,7 @@ import numpy as np
 
 
 def _pages(a) -> list[tuple[str, np.ndarray]]:
-    import OpenImageIO as oiio
+    from gpubake.exchange.images import read_uint8
 
     if a.pages is None:
         rng = np.random.default_rng(0)
@@ -44,20 +44,14 @@ def _pages(a) -> list[tuple[str, np.ndarray]]:
     step = max(1, len(files) // a.limit)
     out = []
     for f in files[::step][: a.limit]:
-        inp = oiio.ImageInput.open(str(f))
-        out.append((f.name, inp.read_image(format="uint8")))
-        inp.close()
+        out.append((f.name, read_uint8(f)))
     return out
 
 
 def _decoded(path: str) -> bytes:
-    import OpenImageIO as oiio
+    from gpubake.exchange.images import read_uint8
 
-    inp = oiio.ImageInput.open(path)
-    try:
-        return inp.read_image(format="uint8").tobytes()
-    finally:
-        inp.close()
+    return read_uint8(path).tobytes()
 
 
 def main() -> None:

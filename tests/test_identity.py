@@ -35,15 +35,11 @@ def _digests(folder: Path) -> dict[str, str]:
 
 def _pixels(folder: Path) -> dict[str, str]:
     """Digests of the decoded 8-bit pixels (shape and bytes) of the PNG files."""
-    import OpenImageIO as oiio
+    from gpubake.exchange.images import read_uint8
 
     out = {}
     for p in sorted(folder.glob("*.png")):
-        config = oiio.ImageSpec()
-        config.attribute("oiio:UnassociatedAlpha", 1)
-        inp = oiio.ImageInput.open(str(p), config)
-        a = inp.read_image(format="uint8")
-        inp.close()
+        a = read_uint8(p)
         out[p.name] = hashlib.sha256(repr(a.shape).encode() + a.tobytes()).hexdigest()
     return out
 

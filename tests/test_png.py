@@ -37,15 +37,17 @@ def _chunks(data: bytes) -> list[tuple[bytes, bytes]]:
 def _decode(path: str) -> np.ndarray:
     import OpenImageIO as oiio
 
-    config = oiio.ImageSpec()
-    config.attribute("oiio:UnassociatedAlpha", 1)  # alpha as written, not premultiplied
-    inp = oiio.ImageInput.open(path, config)
+    from gpubake.exchange.images import read_uint8
+
+    inp = oiio.ImageInput.open(path)
     assert inp is not None, oiio.geterror()
     try:
         assert inp.spec().get_string_attribute("oiio:ColorSpace").lower().startswith("srgb")
-        return inp.read_image(format="uint8")
     finally:
         inp.close()
+    px = read_uint8(path)  # alpha as written, not premultiplied
+    assert px is not None
+    return px
 
 
 def _pngcheck(path: str) -> None:

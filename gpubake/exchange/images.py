@@ -89,6 +89,25 @@ def decode_image(data: bytes, ext: str) -> np.ndarray:
 PNG_COMPRESSION = {"fast": (1, 0x20), "small": (6, 0)}  # 0x20 = PNG_FILTER_UP
 
 
+def read_uint8(path: str | os.PathLike) -> np.ndarray | None:
+    """The 8-bit pixels of an image file as written: (H, W, C) uint8, alpha unassociated
+    (not premultiplied), or None when the file cannot be decoded (the error is read, so
+    OpenImageIO does not print it at exit). What a written page decodes to: the tests
+    and benchmarks compare pages by these pixels when encoders' bytes differ."""
+    import OpenImageIO as oiio
+
+    config = oiio.ImageSpec()
+    config.attribute("oiio:UnassociatedAlpha", 1)
+    inp = oiio.ImageInput.open(os.fspath(path), config)
+    if inp is None:
+        oiio.geterror()
+        return None
+    try:
+        return inp.read_image(format="uint8")
+    finally:
+        inp.close()
+
+
 def write_image(path: str, pixels: np.ndarray, png: str = "fast",
                 attributes: Mapping[str, Any] | None = None) -> None:
     """Write (H, W, C) uint8 or float32 pixels (row 0 = top) atomically (temp name + rename).
