@@ -661,10 +661,12 @@ def _chart_keys(scene: Scene, charts: Charts, cw: np.ndarray, ch: np.ndarray,
 
     out = np.arange(charts.count, dtype=np.int64)
     # cheap signature first (face count, box, summed illuminance): only charts that
-    # share it with another chart are hashed in full
+    # share it with another chart are hashed in full (the sums are only compared, so
+    # any formula that is the same for the same faces does)
     nf = np.bincount(charts.chart, minlength=charts.count)
-    esum = np.bincount(charts.chart, scene.e_pos[charts.tri].sum(axis=(1, 2))
-                       + scene.e_neg[charts.tri].sum(axis=(1, 2)), minlength=charts.count)
+    t = scene.triangle_count
+    esum_t = scene.e_pos.reshape(t, 9).sum(axis=1) + scene.e_neg.reshape(t, 9).sum(axis=1)
+    esum = np.bincount(charts.chart, np.take(esum_t, charts.tri), minlength=charts.count)
     sig = np.stack([nf, cw, ch, esum.view(np.int64)], axis=1)
     _, sig_id, sig_n = np.unique(sig, axis=0, return_inverse=True, return_counts=True)
     cand = sig_n[sig_id.reshape(-1)] > 1
@@ -673,24 +675,38 @@ def _chart_keys(scene: Scene, charts: Charts, cw: np.ndarray, ch: np.ndarray,
     # the candidates' faces, grouped by chart (stable: in face order within a chart)
     sel = np.flatnonzero(cand[charts.chart])
     sel = sel[np.argsort(charts.chart[sel], kind="stable")]
-    charts = Charts(tri=charts.tri[sel], side=charts.side[sel], chart=charts.chart[sel],
-                    local=local[sel], ext=charts.ext, density=charts.density,
-                    textured=charts.textured)
-    local = charts.local
-    # the bake's own inputs (TEXCOORD_0 shifted by the periods its wrap modes allow: an
-    # odd shift under MIRRORED_REPEAT, or any under CLAMP_TO_EDGE, changes the lookup)
-    front, backe, uv0, _ = _corner_inputs(scene, charts.tri, charts.side)
-    rec = np.concatenate([local.reshape(-1, 6).astype(np.float32).view(np.uint32),
-                          front.reshape(-1, 9).view(np.uint32),
-                          backe.reshape(-1, 9).view(np.uint32),
-                          uv0.reshape(-1, 6).astype(np.float32).view(np.uint32),
-                          scene.material[charts.tri][:, None].astype(np.uint32)], axis=1)
-    bounds = np.searchsorted(charts.chart, np.arange(charts.count + 1))
+    chart_s = charts.chart[sel]
+    bounds = np.searchsorted(chart_s, np.arange(charts.count + 1))
+    cand_c = np.nonzero(cand)[0]
+    # the candidates in a few pieces of whole charts, hashed on threads (NumPy's
+    # gathers and hashlib release the GIL), the keys then given in chart order
+    pieces = np.array_split(cand_c, min(cand_c.size, 4 * thread_count()))
+
+    def digests(cs: np.ndarray) -> list[bytes]:
+        lo, hi = int(bounds[cs[0]]), int(bounds[cs[-1] + 1])
+        faces = sel[lo:hi]
+        tri = charts.tri[faces]
+        # the bake's own inputs (TEXCOORD_0 shifted by the periods its wrap modes allow:
+        # an odd shift under MIRRORED_REPEAT, or any under CLAMP_TO_EDGE, changes the
+        # lookup)
+        front, backe, uv0, _ = _corner_inputs(scene, tri, charts.side[faces])
+        rec = np.concatenate([local[faces].reshape(-1, 6).astype(np.float32).view(np.uint32),
+                              front.reshape(-1, 9).view(np.uint32),
+                              backe.reshape(-1, 9).view(np.uint32),
+                              uv0.reshape(-1, 6).astype(np.float32).view(np.uint32),
+                              scene.material[tri][:, None].astype(np.uint32)], axis=1)
+        got = []
+        for c in cs:
+            h = hashlib.blake2b(rec[bounds[c] - lo:bounds[c + 1] - lo].tobytes(),
+                                digest_size=16)
+            h.update(np.array([cw[c], ch[c]], np.int64).tobytes())
+            got.append(h.digest())
+        return got
+
     keys: dict[bytes, int] = {}
-    for c in np.nonzero(cand)[0]:
-        h = hashlib.blake2b(rec[bounds[c]:bounds[c + 1]].tobytes(), digest_size=16)
-        h.update(np.array([cw[c], ch[c]], np.int64).tobytes())
-        out[c] = keys.setdefault(h.digest(), c)
+    for cs, ds in zip(pieces, ordered_map(digests, pieces)):
+        for c, d in zip(cs, ds):
+            out[c] = keys.setdefault(d, int(c))
     return out
 
 
