@@ -97,4 +97,3 @@ def scatter_reduce(ufunc: np.ufunc, out: np.ndarray, labels: np.ndarray,
             out[:, k] = col
         return
     ufunc.at(out, labels[starts], ufunc.reduceat(values, starts, axis=0))
-
