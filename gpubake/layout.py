@@ -254,7 +254,7 @@ def _boxes(uv: np.ndarray, chart: np.ndarray, n: int) -> tuple[np.ndarray, np.nd
     cmin = np.full((n, 2), np.inf)
     cmax = np.full((n, 2), -np.inf)
     # each face's own box first (corner by corner: numpy reduces a 3-long middle axis
-    # slowly), then a third of the scattered ufunc.at work
+    # slowly), then the faces' boxes reduced per chart (a third of the values to scatter)
     lo, hi = uv[:, 0], uv[:, 0]
     for k in range(1, uv.shape[1]):
         lo, hi = np.minimum(lo, uv[:, k]), np.maximum(hi, uv[:, k])

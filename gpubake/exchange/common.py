@@ -252,6 +252,17 @@ def weld(
     return pq[keep], tq[keep], idx.reshape(f, 3).astype(np.int64)
 
 
+def defines_appearance(shapes: list[WeldedShape]) -> list[bool]:
+    """Per shape: whether it DEFines its page's appearance (the page's first shape), or
+    USEs the one defined before it (the VRML and X3D writers)."""
+    seen: set[int] = set()
+    out = []
+    for s in shapes:
+        out.append(s.page not in seen)
+        seen.add(s.page)
+    return out
+
+
 def shape_chunks(mesh: ExportMesh, chunk_faces: int = 20000) -> list[tuple[int, np.ndarray]]:
     """[(page, face indices)]: faces grouped per page (objects kept together,
     input order within an object), split into chunks of <= ``chunk_faces``."""

@@ -141,14 +141,8 @@ def classic_text(
         field = "enabled" if x3d else "collide"
         yield f"Collision {{\n  {field} FALSE\n  children [\n"
         indent = "  "
-    # the first shape of each page DEFines its appearance, the others USE it
-    seen: set[int] = set()
-    define = []
-    for s in shapes:
-        define.append(s.page not in seen)
-        seen.add(s.page)
     yield from ordered_map(lambda a: _shape_text(mesh, a[0], a[1], solid, indent),
-                             zip(shapes, define))
+                           zip(shapes, C.defines_appearance(shapes)))
     if not collision:
         yield "  ]\n}\n"
 

@@ -16,6 +16,7 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from ..stages import ExportMesh
+from ..threads import ordered_map
 from . import common as C
 from .vrml import _default_name, appearance_name, classic_text, vrml_st
 
@@ -120,28 +121,30 @@ def xml_text(
     yield "<Background skyColor='0 0 0'/>\n"
     if not collision:
         yield "<Collision enabled='false'>\n"
-    defined: set[int] = set()
-    for s in shapes:
-        name = appearance_name(s.page)
-        if s.page in defined:
-            app = f"<Appearance USE='{name}'/>"
-        else:
-            defined.add(s.page)
-            url = quoteattr(_mfstring(C.url_of(mesh.page_files[s.page])))
-            app = (
-                f"<Appearance DEF='{name}'>"
-                f"<ImageTexture url={url} repeatS='false' repeatT='false'/></Appearance>"
-            )
-        pts = C.encode_rows(s.pos_q, s.pos_decimals)
-        tcs = C.encode_rows(vrml_st(s), s.uv_decimals)
-        idx = C.face_index_text(s.tris)
-        solid_attr = "" if solid else " solid='false'"
-        yield (
-            f"<Shape>\n{app}\n<IndexedFaceSet{solid_attr} coordIndex='\n{idx}'>\n"
-            f"<Coordinate point='\n{pts}'/>\n"
-            f"<TextureCoordinate point='\n{tcs}'/>\n"
-            "</IndexedFaceSet>\n</Shape>\n"
-        )
+    yield from ordered_map(lambda a: _shape_xml(mesh, a[0], a[1], solid),
+                           zip(shapes, C.defines_appearance(shapes)))
     if not collision:
         yield "</Collision>\n"
     yield "</Scene>\n</X3D>\n"
+
+
+def _shape_xml(mesh: ExportMesh, s: C.WeldedShape, define: bool, solid: bool) -> str:
+    name = appearance_name(s.page)
+    if not define:
+        app = f"<Appearance USE='{name}'/>"
+    else:
+        url = quoteattr(_mfstring(C.url_of(mesh.page_files[s.page])))
+        app = (
+            f"<Appearance DEF='{name}'>"
+            f"<ImageTexture url={url} repeatS='false' repeatT='false'/></Appearance>"
+        )
+    pts = C.encode_rows(s.pos_q, s.pos_decimals)
+    tcs = C.encode_rows(vrml_st(s), s.uv_decimals)
+    idx = C.face_index_text(s.tris)
+    solid_attr = "" if solid else " solid='false'"
+    return (
+        f"<Shape>\n{app}\n<IndexedFaceSet{solid_attr} coordIndex='\n{idx}'>\n"
+        f"<Coordinate point='\n{pts}'/>\n"
+        f"<TextureCoordinate point='\n{tcs}'/>\n"
+        "</IndexedFaceSet>\n</Shape>\n"
+    )
