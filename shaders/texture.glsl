@@ -10,14 +10,23 @@
 // float multiply where that is exact, and each axis is wrapped once: the second index
 // (i + 1) follows from the first (BENCHMARKS.md, section 10).
 
-// i mod n in [0, n) for any int i. For 0 <= i < 2^22 the float quotient i * fl(1/n)
-// is within 2^-23 (i / n) < 0.5 of i / n, so its truncation is floor(i / n) or one off
-// and the one correction step either way below makes it exact; other i (far texture
-// coordinates) take the quotient from a double division (exact for |i| < 2^31 when it
-// is correctly rounded, one step off otherwise, corrected the same way).
+// i mod n in [0, n). For |i| < 2^22 the float quotient i * fl(1/n) is within
+// 2^-23 |i / n| < 0.5 / n of i / n, closer than the distance 1 / n between quotients
+// of whole numbers, so its truncation (towards zero) is floor(i / n) or one off and the
+// one correction step either way below makes it exact, for either sign of i. A draw
+// whose faces may reach |i| >= 2^22 (a face spanning millions of texture pixels; the CPU
+// checks every face, gpubake.gl.bake.far_texcoords) is compiled with FAR_TEXCOORDS: its
+// other indices take the quotient from a double division (exact for |i| < 2^31 when it
+// is correctly rounded, one step off otherwise, corrected the same way). Without it the
+// double division is not compiled at all: llvmpipe runs both sides of every branch and
+// select for every fragment, so an untaken path costs as much as a taken one.
 int pmod(int i, int n) {
+#ifdef FAR_TEXCOORDS
     int q = (i >= 0 && i < 4194304) ? int(float(i) * (1.0 / float(n)))
                                     : int(floor(double(i) / double(n)));
+#else
+    int q = int(float(i) * (1.0 / float(n)));
+#endif
     int m = i - n * q;
     return m < 0 ? m + n : (m >= n ? m - n : m);
 }

@@ -207,6 +207,48 @@ def test_textured_far_uv_no_int_overflow(gl_session, wrap):
     _assert_close(*_compare(gl_session, faces, mats, [tex], (64, 64)))
 
 
+@pytest.mark.parametrize("wrap", [REPEAT, CLAMP_TO_EDGE, MIRRORED_REPEAT])
+def test_textured_faces_spanning_millions_of_pixels(gl_session, wrap, monkeypatch):
+    """Faces spanning ~6e6 pixels of a 16-pixel texture (indices past 2^22 within a face):
+    the draw takes the FAR_TEXCOORDS variant (the double quotient) and matches the
+    reference; a draw of ordinary faces does not compile it."""
+    from gpubake.gl.bake import far_texcoords, texture_pixel_coords
+
+    rng = np.random.default_rng(21)
+    xy = random_triangles(rng, 200, 64, 64, kinds=("normal", "large"))
+    faces = _faces(xy, rng)
+    uv = faces.uv0 * 4e5 - 2e5  # +-3.2e6 pixels around 0: negative indices under CLAMP
+    tex = Texture("t", smooth_texture(rng, 16, 3), wrap, wrap)
+    assert far_texcoords(*texture_pixel_coords(uv, (16, 16), (wrap, wrap)))
+    assert not far_texcoords(*texture_pixel_coords(faces.uv0, (16, 16), (wrap, wrap)))
+    faces = FaceData(faces.xy, faces.e_front, faces.e_back, uv, faces.material)
+    mats = [Material("m", kd=0.7, texture=0)]
+    asked = []
+    program = type(gl_session).program
+
+    def spy(self, vertex, fragment, geometry=None, defines=None):
+        asked.append(dict(defines or {}))
+        return program(self, vertex, fragment, geometry, defines)
+
+    monkeypatch.setattr(type(gl_session), "program", spy)
+    _assert_close(*_compare(gl_session, faces, mats, [tex], (64, 64)))
+    assert [d.get("FAR_TEXCOORDS") for d in asked] == [True]
+
+
+def test_far_texcoords_bound():
+    """far_texcoords: false while every index floor(x) + base (+ 1, and a rounding step
+    either way) stays below 2^22 in magnitude, true from there on."""
+    from gpubake.gl.bake import FAR_INDEX, far_texcoords
+
+    local = np.zeros((2, 3, 2))
+    local[0, 1, 0] = 100.0
+    base = np.array([[FAR_INDEX - 103, 0], [-5, 7]], np.int32)
+    assert not far_texcoords(local, base)  # 2^22 - 103 + 100 + 2 < 2^22
+    assert far_texcoords(local, base + np.array([[1, 0], [0, 0]], np.int32))
+    assert far_texcoords(local, np.array([[0, 0], [-(FAR_INDEX - 2), 0]], np.int32))
+    assert not far_texcoords(local[:0], base[:0])
+
+
 def test_texture_pixel_coords_bases_are_reduced():
     """The per-face base: in [0, n) under REPEAT, [0, 2n) under MIRRORED_REPEAT, clipped
     under CLAMP_TO_EDGE; the local part is the same whatever the mode."""

@@ -1,6 +1,7 @@
 """shaders/texture.glsl's integer wrap arithmetic, run on the GL and compared with
-Python's: ``pmod`` (float quotient below 2^22, double quotient beyond, one correction
-step) and ``wrap_pair`` (the indices of i and i + 1 under each glTF wrap mode)."""
+Python's: ``pmod`` (float quotient for |i| < 2^22, double quotient beyond in the
+``FAR_TEXCOORDS`` variant, one correction step) and ``wrap_pair`` (the indices of i
+and i + 1 under each glTF wrap mode)."""
 
 from __future__ import annotations
 
@@ -50,9 +51,11 @@ def _cases() -> list[tuple[int, int, int]]:
               -1, -n, -n - 1, -(2 ** 31) + 1}
         # multiples of n and their neighbours near the float path's end: where the float
         # quotient k (1 - eps) truncates to k - 1 (fl(1/n) < 1/n) and the step corrects it
+        # (and of their mirror images: the float path takes negative indices too)
         for k in (2 ** 22 // n - 1, 2 ** 22 // n, 2 ** 21 // n, 12345 % (2 ** 22 // n + 1)):
-            ii |= {k * n - 1, k * n, k * n + 1}
-        ii |= set(int(v) for v in rng.integers(0, 2 ** 22, 40))
+            ii |= {k * n - 1, k * n, k * n + 1, -k * n - 1, -k * n, -k * n + 1}
+        ii |= {-(2 ** 22) + 1, -(2 ** 22), -(2 ** 22) - 1}
+        ii |= set(int(v) for v in rng.integers(-(2 ** 22), 2 ** 22, 40))
         ii |= set(int(v) for v in rng.integers(-(2 ** 31) + 1, 2 ** 31 - 2, 20))
         for i in sorted(ii):
             if -(2 ** 31) < i < 2 ** 31 - 1:
@@ -60,19 +63,23 @@ def _cases() -> list[tuple[int, int, int]]:
     return out
 
 
-def test_wrap_pair_matches_python(ctx, gl_session):
+@pytest.mark.parametrize("far", [False, True])
+def test_wrap_pair_matches_python(ctx, gl_session, far):
+    """Every case with FAR_TEXCOORDS; without it, those the CPU lets through
+    (|i| < 2^22: gpubake.gl.bake.far_texcoords)."""
     import moderngl
 
-    cases = np.array(_cases(), np.int32)
+    cases = np.array([c for c in _cases() if far or abs(c[0]) < 2 ** 22], np.int32)
+    defs = {"FAR_TEXCOORDS": True} if far else {}
     width = 1024
     rows = -(-len(cases) // width)
     data = np.zeros((rows * width, 3), np.int32)
     data[: len(cases)] = cases
     data[len(cases):] = (0, 1, REPEAT)
     prog = ctx.program(
-        vertex_shader=_with_defines(shader_source("fullscreen.vert"), {}),
+        vertex_shader=_with_defines(shader_source("fullscreen.vert"), defs),
         fragment_shader=_with_defines(_FRAG.replace('#include "texture.glsl"',
-                                                    shader_source("texture.glsl")), {}))
+                                                    shader_source("texture.glsl")), defs))
     tex = ctx.texture((width, rows), 3, data.tobytes(), dtype="i4")
     tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
     out = ctx.texture((width, rows), 2, dtype="i4")

@@ -62,6 +62,25 @@ def texture_pixel_coords(uv0: np.ndarray, size: tuple[int, int], wrap: tuple[int
     return local, base.astype(np.int32)
 
 
+#: texture indices below this in magnitude take shaders/texture.glsl's float quotient
+FAR_INDEX = 1 << 22
+
+
+def far_texcoords(local: np.ndarray, base: np.ndarray) -> bool:
+    """Whether a draw of these faces may need texture indices ``|i| >= 2^22`` (the
+    ``FAR_TEXCOORDS`` variant of shaders/texture.glsl), from
+    :func:`texture_pixel_coords`' (local (F, 3, 2), base (F, 2)).
+
+    A lookup's indices are ``floor(x) + base`` and ``+ 1``, x interpolated between the
+    face's local corners (>= 0 by construction, in double, so a rounding may step one
+    pixel below 0 or past the largest); a face spanning millions of pixels needs it, the
+    tiled and texture-aligned faces of real scenes never do."""
+    if not base.size:
+        return False
+    reach = np.abs(base.astype(np.int64)) + np.ceil(local.max(axis=1)).astype(np.int64) + 2
+    return bool(reach.max() >= FAR_INDEX)
+
+
 #: cell size (texels) of the grid on which shrinkable_edges finds the faces near the border
 SHRINK_CELL = 8
 #: a face whose every point is farther than this from the border of the drawn faces has
@@ -379,7 +398,6 @@ class GLBaker:
             defs = self.variant(mat)
             if hint_tex is not None:
                 defs["OWNED"] = True
-            prog = self.session.program("bake.vert", "bake.frag", "bake.geom", defs)
             n = hi - lo
             cols = [faces.xy[lo:hi], faces.e_front[lo:hi]]
             names = ["in_xy", "in_ep"]
@@ -392,6 +410,8 @@ class GLBaker:
                 tex = self.textures[mat.texture]
                 local, base = texture_pixel_coords(faces.uv0[lo:hi], tex.size,
                                                    (tex.wrap_s, tex.wrap_t))
+                if far_texcoords(local, base):
+                    defs["FAR_TEXCOORDS"] = True
                 cols.append(local)
                 cols.append(np.repeat(base[:, None, :], 3, axis=1))
                 names += ["in_uv", "in_uvbase"]
@@ -402,6 +422,7 @@ class GLBaker:
             cols.append(np.repeat(shrink[lo:hi].astype(np.int32), 3))
             names.append("in_shrink")
             fmt.append("1i")
+            prog = self.session.program("bake.vert", "bake.frag", "bake.geom", defs)
             vbo = ctx.buffer(_interleave(cols, fmt, n * 3))
             vao = ctx.vertex_array(prog, [(vbo, " ".join(fmt), *names)])
             prog["u_page_size"].value = size
