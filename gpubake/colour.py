@@ -211,6 +211,33 @@ def _hist_limits(y_min: float, y_max: float) -> tuple[float, float, float, float
     return bwmin, bwmax, lwmin, lwmax
 
 
+#: longest run of texels whose mantissas StatsAccumulator.add_grouped multiplies (each
+#: in [1, 2): the product stays below 2^512, and its rounding below 512 ulp)
+GROUP_RUN = 512
+#: runs shorter than this on average (pages of small faces): add_grouped takes the log
+#: of every texel instead (a reduceat per run of a few texels costs more than the logs)
+GROUP_SHORT = 8
+_MANTISSA = np.int64((1 << 52) - 1)
+_ONE_BITS = np.int64(1023 << 52)
+_LN2 = math.log(2.0)
+
+
+def _runs(group: np.ndarray, group_w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(starts, weights, lengths) of the runs of equal ``group`` (cut every
+    :data:`GROUP_RUN` texels too), the weights checked."""
+    n = group.size
+    cut = np.zeros(n, dtype=bool)
+    cut[::GROUP_RUN] = True
+    cut[1:] |= group[1:] != group[:-1]
+    starts = np.flatnonzero(cut)
+    run_w = group_w[group[starts]]
+    w_lo, w_hi = float(run_w.min()), float(run_w.max())
+    if not (w_lo >= 0.0 and math.isfinite(w_hi)):
+        raise ValueError("texel weights must be finite and >= 0")
+    lens = np.diff(starts, append=n)
+    return starts, run_w, lens
+
+
 class StatsAccumulator:
     """The two passes of :func:`accumulate_stats`, for callers that stream pages themselves.
 
@@ -293,6 +320,58 @@ class StatsAccumulator:
         self._logsum += float(np.dot(w, np.log(y)))
         self.y_min = min(self.y_min, lo)
         self.y_max = max(self.y_max, hi)
+
+    def add_grouped(self, y: np.ndarray, group: np.ndarray, group_w: np.ndarray) -> None:
+        """Pass 1 as ``add_values(y, group_w[group])``, for texels whose weights come in
+        groups (the pipeline: a face's texels share its texel area): ``y`` (n,) float64
+        CIE Y, ``group`` (n,) integer indices into ``group_w`` (G,) float64.
+
+        The same counts and extremes; the sums are taken per run of at most
+        :data:`GROUP_RUN` consecutive texels of one group (a run's log sum is the log
+        of the product of its mantissas plus its exponents times ln 2: one ``log`` per
+        run instead of per texel, ~2x cheaper where runs are long), so they differ from
+        ``add_values``' in float64 rounding only (relative ~1e-13; tests/test_colour.py).
+        Where a group's runs are shorter than :data:`GROUP_SHORT` texels on average (a
+        page of small faces) this is ``add_values(y, group_w[group])`` itself."""
+        if self._limits is not None:
+            raise RuntimeError("pass 1 is over (add_histogram was called)")
+        y = np.asarray(y, dtype=np.float64)
+        group = np.asarray(group)
+        group_w = np.asarray(group_w, dtype=np.float64)
+        if y.shape != group.shape or y.ndim != 1:
+            raise ValueError(f"y {y.shape} and group {group.shape} must be equal-length 1-D "
+                             "arrays")
+        if not y.size:
+            return
+        if (np.count_nonzero(group[1:] != group[:-1]) + 1) * GROUP_SHORT > y.size:
+            self.add_values(y, group_w[group])  # short runs (small faces): a log per texel
+            return
+        starts, run_w, lens = _runs(group, group_w)
+        lo, hi = float(y.min()), float(y.max())
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            raise ValueError(f"{int((~np.isfinite(y)).sum())} covered texels have non-finite L")
+        self.texels += int(y.size)
+        self.area += float(np.dot(lens, run_w))
+        if lo <= 0.0:  # texels of zero (or negative) Y: counted apart, not in the log mean
+            pos = y > 0.0
+            npos = int(pos.sum())
+            self.zero_texels += int(y.size - npos)
+            self.zero_area += float(np.dot(np.add.reduceat(~pos, starts, dtype=np.int64),
+                                               run_w))
+            if not npos:
+                return
+            y, group = y[pos], group[pos]
+            starts, run_w, lens = _runs(group, group_w)
+            lo = float(y.min())
+        self.y_min = min(self.y_min, lo)
+        self.y_max = max(self.y_max, hi)
+        # y > 0 here, and a normal float64 (the products of float32 channels and weights)
+        bits = y.view(np.int64)
+        exps = np.add.reduceat(bits >> 52, starts) - 1023 * lens  # unbiased, summed per run
+        mant = np.bitwise_and(bits, _MANTISSA)
+        np.bitwise_or(mant, _ONE_BITS, out=mant)  # each texel's mantissa in [1, 2)
+        prod = np.multiply.reduceat(mant.view(np.float64), starts)  # < 2^GROUP_RUN: finite
+        self._logsum += float(np.dot(run_w, np.log(prod))) + _LN2 * float(np.dot(run_w, exps))
 
     def add_histogram(
         self, L: np.ndarray, covered: np.ndarray, weights: np.ndarray | None = None

@@ -123,6 +123,22 @@ def page_values(lum: np.ndarray, owner: np.ndarray, face_area: np.ndarray,
     return y[cov], face_area[owner[cov]]
 
 
+def page_groups(lum: np.ndarray, owner: np.ndarray, primaries: str
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`page_values` with the owners instead of their areas: ``(y, face)``, the
+    input of :meth:`gpubake.colour.StatsAccumulator.add_grouped` (weights
+    ``face_texel_area(layout)``): no per-texel gather of areas."""
+    from .colour import y_weights
+
+    wr, wg, wb = y_weights(primaries)
+    lum = np.asarray(lum)
+    y = lum[:, :, 0] * np.float64(wr)
+    y += lum[:, :, 1] * np.float64(wg)
+    y += lum[:, :, 2] * np.float64(wb)
+    cov = owner >= 0
+    return y[cov], owner[cov]
+
+
 def export_mesh(scene: Scene, layout: Layout, page_files: tuple[str, ...]) -> ExportMesh:
     side = layout.face_side.astype(bool)
     rev = np.where(side[:, None], np.array([0, 2, 1]), np.array([0, 1, 2]))
@@ -517,8 +533,8 @@ def _bake_pages(scene, layout, bake_page, store: PageStore, progress, check=None
         # statistics and storing of page p, on a worker thread while page p + 1 is drawn;
         # one worker, pages in order: the float sums are deterministic
         if stats_acc is not None:
-            stats_acc.add_values(*page_values(page.luminance, page.owner, face_area,
-                                              stats_acc.primaries))
+            stats_acc.add_grouped(*page_groups(page.luminance, page.owner,
+                                               stats_acc.primaries), face_area)
         if charts_kept is not None:
             charts_kept.put(p, page.luminance, page.owner)
         store.put(p, page, raw if hints else None)

@@ -187,6 +187,51 @@ def test_stats_add_values_exact_sums():
             acc2.add_histogram_values(np.array(y), np.array(w))
 
 
+@pytest.mark.parametrize("runs", ["long", "short"])
+def test_stats_add_grouped_matches_add_values(runs):
+    """add_grouped (the pipeline's pass 1: texel weights per face) gives add_values'
+    statistics: the same counts and extremes, the sums to float64 rounding (the log sum
+    from per-run products of mantissas), over runs longer than GROUP_RUN and of one
+    texel, Y from 1e-40 to 1e38, zeros and negative Y, an empty and an all-zero page;
+    and the same errors."""
+    rng = np.random.default_rng(12)
+    acc, ref = C.StatsAccumulator(), C.StatsAccumulator()
+    group_w = rng.uniform(0.01, 3.0, 400)
+    group_w[7] = 0.0  # a zero weight is allowed
+    for k in range(6):
+        n = [20000, 3000, 0, 50, 1, 7000][k]
+        if runs == "long":  # runs of 1 .. 2000 texels
+            lens = rng.integers(1, 2000, n + 1)
+        else:
+            lens = rng.integers(1, 4, n + 1)
+        group = np.repeat(rng.integers(0, 400, lens.size), lens)[:n]
+        y = np.exp(rng.uniform(-92, 87, n)) if k == 0 else np.exp(rng.uniform(-5, 9, n))
+        if k == 1:
+            y[rng.uniform(size=n) < 0.2] = 0.0
+            y[:7] = -np.abs(y[:7]) - 1.0
+        if k == 3:
+            y[:] = 0.0
+        acc.add_grouped(y, group, group_w)
+        ref.add_values(y, group_w[group])
+    assert (acc.texels, acc.zero_texels, acc.y_min, acc.y_max) == (
+        ref.texels, ref.zero_texels, ref.y_min, ref.y_max)
+    for name in ("area", "zero_area", "_logsum"):
+        assert getattr(acc, name) == pytest.approx(getattr(ref, name), rel=1e-12, abs=1e-300)
+    if runs == "long":  # the run products were taken (not the per-texel fallback)
+        assert acc._logsum != ref._logsum or acc.area != ref.area
+    got, want = acc.result(histogram=False), ref.result(histogram=False)
+    assert got.log_mean == pytest.approx(want.log_mean, rel=1e-12)
+    for y, w, what in (([1.0, np.inf], [1.0, 1.0], "non-finite"),
+                       ([np.nan, 1.0], [1.0, 1.0], "non-finite"),
+                       ([1.0, 2.0], [np.nan, np.nan], "weights"),
+                       ([1.0, 2.0], [-1.0, -1.0], "weights")):
+        two = np.arange(2, dtype=np.int32)
+        for yy, g in ((np.repeat(y, 40), np.repeat(two, 40)),  # long runs
+                      (np.tile(y, 40), np.tile(two, 40))):  # runs of one texel
+            with pytest.raises(ValueError, match=what):
+                C.StatsAccumulator().add_grouped(yy, g, np.array(w))
+
+
 def test_stats_need_reiterable():
     page = (grey(np.ones((2, 2))), np.ones((2, 2), bool))
     with pytest.raises(TypeError, match="two passes"):
