@@ -131,6 +131,14 @@ dvec3 bary_dp(dvec2 a, dvec2 b, dvec2 c, vec3 w) {
                   : (k == 1 ? dvec3(0.0lf, 1.0lf - t, t) : dvec3(t, 0.0lf, 1.0lf - t));
 }
 
+// Whether the normal of edge a -> b (s: the triangle's orientation) separates the
+// triangle from the texel square around the origin (rule 1's test on that axis).
+bool edge_separates(vec2 a, vec2 b, float s) {
+    vec2 d = b - a;
+    vec2 n = s * vec2(d.y, -d.x);
+    return -dot(n, a) >= 0.5 * (abs(n.x) + abs(n.y));
+}
+
 #ifdef TEXTURED
 #include "texture.glsl"
 #endif
@@ -160,16 +168,12 @@ void main() {
                                   abs(r0.x * r1.y) + abs(r0.y * r1.x));
     bool interior = ef.x > eb.x && ef.y > eb.y && ef.z > eb.z;
     if (!interior) {
-        // separating axes x and y
+        // separating axes x and y, then the three edge normals (written out: a loop
+        // over an array of the corners cost llvmpipe 13 % of a floor page's first draw)
         vec2 lo = min(min(r0, r1), r2), hi = max(max(r0, r1), r2);
-        if (lo.x >= 0.5 || lo.y >= 0.5 || hi.x <= -0.5 || hi.y <= -0.5) discard;
-        // separating axes along the three edge normals
-        vec2 R[3] = vec2[3](r0, r1, r2);
-        for (int e = 0; e < 3; ++e) {
-            vec2 d = R[(e + 1) % 3] - R[e];
-            vec2 n = s * vec2(d.y, -d.x);
-            if (-dot(n, R[e]) >= 0.5 * (abs(n.x) + abs(n.y))) discard;
-        }
+        if (lo.x >= 0.5 || lo.y >= 0.5 || hi.x <= -0.5 || hi.y <= -0.5
+            || edge_separates(r0, r1, s) || edge_separates(r1, r2, s)
+            || edge_separates(r2, r0, s)) discard;
     }
     float depth = 0.0;
     if (!interior) depth = float(owner_dist(RD) / 0.75lf);
