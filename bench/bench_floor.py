@@ -13,7 +13,7 @@ self-luminous panel, TEXCOORD_1 given; ``--halls 27 --subdiv 2`` = 1.05 M triang
    process (``--repeat`` runs, median), end-to-end wall time including interpreter start
    and load; the stage timings, pages and covered texels come from its ``report.json``,
    the peak RSS from the child's ``ru_maxrss``.
-2. **Floor**, in this process, after the bake, for every page size the bake used:
+2. **Floor**, in this process, for every page size the bake used:
    (a) fill a whole page with the luminance arithmetic of the bake
    (``bench/ceiling.frag`` through :class:`bench_bake.Ceiling`: two page-sized triangles
    into the baker's own RGBA32F + R32I framebuffer, the TEXTURED variant of the floor
@@ -26,6 +26,11 @@ self-luminous panel, TEXCOORD_1 given; ``--halls 27 --subdiv 2`` = 1.05 M triang
    a + b + c; medians of 3 after a warm-up. Printed beside it: (c') the same pages
    through libpng's zlib level 1 (issue 16's definition of the floor, from before the
    bake wrote its pages with ISA-L) and floor / wall with (c') in place of (c).
+   (a) and (b) are measured twice, right before the bakes (the page sizes from the
+   same layout, made in this process) and right after them, and the floor takes their
+   mean: this machine's speed drifts by up to 2x within minutes, and a floor measured
+   in one minute against a wall of another moved the ratio by ~0.1. The ratios with
+   the before and the after floor are printed too: their spread is the drift's.
 
 Printed: floor s/page, wall s/page, floor/wall, machine, commit, stage timings.
 """
@@ -118,17 +123,25 @@ def page_pngs(out: Path) -> list[Path]:
     return sorted(p for p in out.rglob("atlas_*.png"))
 
 
-def floor(scene_path: Path, sizes: list[tuple[int, int]], pngs: list[Path],
-          reps: int = 3) -> dict:
-    """(a) fill + (b) float read-back per page size, (c) PNG encode of every real page."""
+def layout_sizes(scene_path: Path) -> list[tuple[int, int]]:
+    """The page sizes of the scene's layout with default options (as the bake makes it)."""
+    from gpubake.exchange.gltf import load_gltf
+    from gpubake.layout import make_charts, pack_charts
+    from gpubake.options import BakeOptions
+
+    opts = BakeOptions()
+    scene = load_gltf(str(scene_path))
+    layout = pack_charts(scene, make_charts(scene, opts.layout), opts.layout)
+    return [tuple(int(v) for v in s) for s in layout.page_sizes]
+
+
+def fill_probe(scene_path: Path, sizes: list[tuple[int, int]], reps: int = 3) -> dict:
+    """(a) fill and (b) float read-back (and the owner read) per page size: medians."""
     import numpy as np
-    import OpenImageIO as oiio
 
     from gpubake.exchange.gltf import load_gltf
-    from gpubake.exchange.images import PNG_COMPRESSION, _encode, write_image
     from gpubake.gl.bake import GLBaker
     from gpubake.gl.session import shared_session
-    from gpubake.outdir import atomic_file
 
     scene = load_gltf(str(scene_path))
     session = shared_session()
@@ -156,6 +169,26 @@ def floor(scene_path: Path, sizes: list[tuple[int, int]], pngs: list[Path],
             "fill_s": median([a for a, _ in fills]), "read_float_s": median(lum_reads),
             "read_owner_s": median(owner_reads)}
     baker.release()
+    return per_size
+
+
+def floor(scene_path: Path, sizes: list[tuple[int, int]], pngs: list[Path],
+          reps: int = 3, before: dict | None = None) -> dict:
+    """(a) fill + (b) float read-back per page size, (c) PNG encode of every real page.
+    before: :func:`fill_probe` of the same sizes before the bake: (a) and (b) are then
+    the mean of that and this one (both kept: ``fill_before_s``, ``fill_after_s``...)."""
+    import OpenImageIO as oiio
+
+    from gpubake.exchange.images import PNG_COMPRESSION, _encode, write_image
+    from gpubake.outdir import atomic_file
+
+    after = fill_probe(scene_path, sizes, reps)
+    if before is not None:  # a size only the final layout has (minimisation): after's
+        before = {k: before.get(k, v) for k, v in after.items()}
+    per_size = {}
+    for key, a in after.items():
+        b = (before or {}).get(key, a)
+        per_size[key] = {k: (a[k] + b[k]) / 2 for k in a}
     encodes, libpng = [], []
     level, filt = PNG_COMPRESSION["fast"]
     with tempfile.TemporaryDirectory(prefix="gpubake-floor-") as d:
@@ -180,17 +213,30 @@ def floor(scene_path: Path, sizes: list[tuple[int, int]], pngs: list[Path],
                 tl.append(time.perf_counter() - t)
             encodes.append(median(ts))
             libpng.append(median(tl))
-    fill = sum(per_size[f"{w}x{h}"]["fill_s"] for w, h in sizes)
-    read = sum(per_size[f"{w}x{h}"]["read_float_s"] for w, h in sizes)
+    def total(sizes_: dict, part: str) -> float:
+        return sum(sizes_[f"{w}x{h}"][part] for w, h in sizes)
+
+    fill = total(per_size, "fill_s")
+    read = total(per_size, "read_float_s")
     enc = sum(encodes)
-    return {"per_size": per_size, "fill_s": fill, "read_float_s": read, "encode_s": enc,
-            "encode_libpng_s": sum(libpng), "encode_pages": len(encodes),
-            "total_s": fill + read + enc, "total_libpng_s": fill + read + sum(libpng)}
+    res = {"per_size": per_size, "fill_s": fill, "read_float_s": read, "encode_s": enc,
+           "encode_libpng_s": sum(libpng), "encode_pages": len(encodes),
+           "total_s": fill + read + enc, "total_libpng_s": fill + read + sum(libpng)}
+    for when, probe in (("before", before), ("after", after)):
+        if probe is not None:
+            res[f"fill_{when}_s"] = total(probe, "fill_s")
+            res[f"read_float_{when}_s"] = total(probe, "read_float_s")
+            res[f"total_{when}_s"] = res[f"fill_{when}_s"] + res[f"read_float_{when}_s"] + enc
+            res[f"total_libpng_{when}_s"] = res[f"total_{when}_s"] - enc + sum(libpng)
+    return res
 
 
 def run(halls: int, subdiv: int, repeat: int, timeout: float, cache: Path,
         keep: Path | None, variants: list[str] = ()) -> dict:
     scene, info = hall_scene(halls, subdiv, cache)
+    # the floor's fill and read-back right before the bakes too (its mean with the one
+    # after them is the floor): the page sizes of the same layout
+    before = fill_probe(scene, sorted(set(layout_sizes(scene))))
     runs = []
     also: dict[str, list[dict]] = {v: [] for v in variants}
     with tempfile.TemporaryDirectory(prefix="gpubake-floor-bake-") as d:
@@ -213,7 +259,7 @@ def run(halls: int, subdiv: int, repeat: int, timeout: float, cache: Path,
         pngs = page_pngs(out)
         sizes = [tuple(s) for s in runs[0]["sizes"]]
         print(f"  floor: {len(sizes)} pages, {len(pngs)} PNGs", file=sys.stderr)
-        fl = floor(scene, sizes, pngs)
+        fl = floor(scene, sizes, pngs, before=before)
     pages = runs[0]["pages"]
     wall = median([r["wall"] for r in runs])
     timings = {s: median([r["timings"].get(s, 0.0) for r in runs])
@@ -224,6 +270,10 @@ def run(halls: int, subdiv: int, repeat: int, timeout: float, cache: Path,
             "wall_s": wall, "timings": timings, "floor": fl,
             "floor_per_page": fl["total_s"] / pages, "wall_per_page": wall / pages,
             "ratio": fl["total_s"] / wall, "ratio_libpng": fl["total_libpng_s"] / wall,
+            "ratio_before": fl["total_before_s"] / wall,
+            "ratio_after": fl["total_after_s"] / wall,
+            "ratio_libpng_before": fl["total_libpng_before_s"] / wall,
+            "ratio_libpng_after": fl["total_libpng_after_s"] / wall,
             "rss_children_mb": max(r["rss_mb"] for r in runs),
             "runs": runs, "variants": also}
 
@@ -278,7 +328,17 @@ def tables(res: dict) -> str:
          ["floor with (c') for (c): floor / wall "
           f"{res.get('ratio_libpng', float('nan')):.2f}",
           fl.get("total_libpng_s", float("nan")), fl.get("total_libpng_s", float("nan")) / n]],
-        "**Floor parts**"))
+        "**Floor parts** ((a) and (b): the mean of the probes before and after the bakes)"))
+    if "fill_before_s" in fl:
+        nan = float("nan")
+        out.append(fmt_table(
+            ["probe", "(a) fill s/page", "(b) read s/page", "floor s/page", "floor / wall",
+             "floor / wall with (c')"],
+            [[when, fl[f"fill_{when}_s"] / n, fl[f"read_float_{when}_s"] / n,
+              fl[f"total_{when}_s"] / n, f"{res.get(f'ratio_{when}', nan):.2f}",
+              f"{res.get(f'ratio_libpng_{when}', nan):.2f}"] for when in ("before", "after")],
+            "**The floor's fill measured before and after the bakes** (the spread: the "
+            "machine's drift)"))
     t = res["timings"]
     out.append(fmt_table([*STAGES, "total (report)", "wall (CLI)"],
                          [[*(t.get(s, 0.0) for s in STAGES), t["total"], res["wall_s"]]],

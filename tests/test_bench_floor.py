@@ -25,6 +25,12 @@ def test_floor_of_one_hall(tmp_path):
     assert fl["total_libpng_s"] == pytest.approx(
         fl["fill_s"] + fl["read_float_s"] + fl["encode_libpng_s"])
     assert 0 < res["ratio"] < 1 and 0 < res["ratio_libpng"] < 1
+    # (a) and (b): the mean of the probes before and after the bake
+    assert fl["fill_s"] == pytest.approx((fl["fill_before_s"] + fl["fill_after_s"]) / 2)
+    assert fl["read_float_s"] == pytest.approx(
+        (fl["read_float_before_s"] + fl["read_float_after_s"]) / 2)
+    assert res["ratio"] == pytest.approx((res["ratio_before"] + res["ratio_after"]) / 2)
     text = bench_floor.tables(res)
+    assert "measured before and after the bakes" in text
     assert "(c') the same pages through libpng" in text
     assert f"floor / wall {res['ratio_libpng']:.2f}" in text
