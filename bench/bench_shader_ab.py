@@ -17,6 +17,17 @@ total of the medians and its ratio to the first version, and whether every versi
 pages (the RGBA32F luminance and the owner map) are bit-identical to the first's.
 
 Default scene: the 1M hall building (as bench_ab.py); default pages: every 16th.
+
+``--count``: instructions instead of seconds. A draw's time on this shared VM moves by
++-30 % from one minute to the next, more than most shader changes are worth; instruction
+counts do not move. Each version bakes each chosen page (default: page 0) in a child
+process under valgrind's callgrind with ``LP_NUM_THREADS=0`` (llvmpipe shades on the
+calling thread), instrumentation switched on (``callgrind_control -i on``) only around
+one draw, after warm-up draws that compiled the shaders. Printed: instructions per draw
+(Ir) per page and version, and the ratio of the totals. A proxy for time (a double
+division or a texel gather costs more cycles than an add) but a deterministic one: ~1.5
+minutes per page and version whatever the machine does meanwhile. Needs ``valgrind``
+(Debian: ``apt-get install valgrind``).
 """
 
 from __future__ import annotations
@@ -24,6 +35,9 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import os
+import pickle
+import re
 import statistics
 import subprocess
 import sys
@@ -128,6 +142,116 @@ def run(specs: list[str], scene_path: Path, pages: list[int] | None, repeat: int
             "faces": {p: int(inps[p].faces.material.size) for p in pages}, "versions": rows}
 
 
+def count_child(spec: str, pkl: Path, sync: Path) -> None:
+    """Under valgrind (``--count``): warm up, then one draw between the sync files."""
+    from gpubake.gl import programs
+    from gpubake.gl.bake import GLBaker
+    from gpubake.gl.session import GLSession
+
+    _, name, text = version_text(spec)
+    programs.shader_source = _patched_source(name, text)[1]
+    mats, texs, size, faces, first = pickle.loads(pkl.read_bytes())
+    gl = GLSession()
+    baker = GLBaker(gl, mats, texs)
+    hint = baker.bake_page(0, size, faces, first).owner  # compiles the first draw's variant
+    baker.bake_page(0, size, faces, first, owner_hint=hint)  # and the redraw's
+    _signal(sync, "ready", "go")
+    baker.bake_page(0, size, faces, first, owner_hint=hint if spec.endswith("+hint") else None)
+    _signal(sync, "done", "end")
+    baker.release()
+    gl.release()
+
+
+def _signal(sync: Path, mine: str, theirs: str) -> None:
+    (sync / mine).touch()
+    while not (sync / theirs).exists():
+        time.sleep(0.05)
+
+
+def _wait(path: Path, proc: subprocess.Popen, what: str) -> None:
+    while not path.exists():
+        if proc.poll() is not None:
+            raise RuntimeError(f"the valgrind child exited ({proc.returncode}) before {what}")
+        time.sleep(0.2)
+
+
+def parse_collected(text: str) -> int:
+    """callgrind's ``Collected : N`` from its log."""
+    m = re.search(r"Collected\s*:\s*(\d+)", text)
+    if m is None:
+        raise RuntimeError("callgrind printed no 'Collected' line:\n" + text[-2000:])
+    return int(m.group(1))
+
+
+def count_draw(spec: str, pkl: Path, work: Path) -> int:
+    """Instructions (callgrind Ir) of one draw of the pickled page with ``spec``."""
+    tag = hashlib.sha1(f"{spec}{pkl}".encode()).hexdigest()[:10]
+    sync = work / f"sync-{tag}"
+    sync.mkdir()
+    log = work / f"callgrind-{tag}.log"
+    cmd = ["valgrind", "--tool=callgrind", "--instr-atstart=no",
+           f"--callgrind-out-file={work / f'callgrind-{tag}.out'}", sys.executable,
+           str(Path(__file__).resolve()), "--count-child", spec, str(pkl), str(sync)]
+    with log.open("w") as f:
+        proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, cwd=ROOT,
+                                env={**os.environ, "LP_NUM_THREADS": "0"})
+    try:
+        _wait(sync / "ready", proc, "its warm-up draws")
+        subprocess.run(["callgrind_control", "-i", "on", str(proc.pid)], check=True,
+                       capture_output=True)
+        (sync / "go").touch()
+        _wait(sync / "done", proc, "its draw")
+        subprocess.run(["callgrind_control", "-i", "off", str(proc.pid)], check=True,
+                       capture_output=True)
+        (sync / "end").touch()
+        proc.wait()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    return parse_collected(log.read_text())
+
+
+def run_count(specs: list[str], scene_path: Path, pages: list[int]) -> dict:
+    """``--count``: instructions of one draw per page and version."""
+    from gpubake.exchange.gltf import load_gltf
+    from gpubake.layout import make_charts, pack_charts, page_inputs
+    from gpubake.options import BakeOptions
+
+    scene = load_gltf(scene_path)
+    opts = BakeOptions()
+    layout = pack_charts(scene, make_charts(scene, opts.layout), opts.layout)
+    faces, ir = {}, {s: {} for s in specs}
+    with tempfile.TemporaryDirectory(prefix="gpubake-ir-") as d:
+        work = Path(d)
+        for p in pages:
+            inp = page_inputs(scene, layout, p)
+            faces[p] = int(inp.faces.material.size)
+            pkl = work / f"page{p}.pkl"
+            pkl.write_bytes(pickle.dumps((scene.materials, scene.textures,
+                                          tuple(int(v) for v in layout.page_sizes[p]),
+                                          inp.faces, inp.first)))
+            for spec in specs:
+                print(f"  page {p}, {spec}: valgrind", file=sys.stderr)
+                ir[spec][p] = count_draw(spec, pkl, work)
+    rows = [{"label": s, "ir": ir[s], "total_ir": sum(ir[s].values())} for s in specs]
+    for r in rows:
+        r["ratio"] = r["total_ir"] / rows[0]["total_ir"]
+    return {"scene": str(scene_path), "pages": pages, "faces": faces, "versions": rows,
+            "count": True}
+
+
+def count_table(res: dict) -> str:
+    vs = res["versions"]
+    out = ["| page | faces | " + " | ".join(f"`{v['label']}` Ir" for v in vs) + " |",
+           "|---|---|" + "---|" * len(vs)]
+    for p in res["pages"]:
+        out.append(f"| {p} | {res['faces'][p]:,} | " + " | ".join(
+            f"{v['ir'][p]:,}" for v in vs) + " |")
+    out.append("| **total** | | " + " | ".join(
+        f"**{v['total_ir']:,}** ({v['ratio']:.4f}x)" for v in vs) + " |")
+    return "\n".join(out)
+
+
 def table(res: dict) -> str:
     vs = res["versions"]
     out = ["| page | faces | " + " | ".join(f"`{v['label']}` s" for v in vs) + " |",
@@ -146,6 +270,10 @@ def table(res: dict) -> str:
 def main(argv=None) -> int:
     from bench_bake import machine, set_lp_threads
 
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] == "--count-child":
+        count_child(argv[1], Path(argv[2]), Path(argv[3]))
+        return 0
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("versions", nargs="+", help="FILE@REV, FILE@work or FILE=PATH")
@@ -153,6 +281,9 @@ def main(argv=None) -> int:
     ap.add_argument("--pages", help="comma-separated page indices (default: every 16th)")
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--count", action="store_true",
+                    help="instructions of one draw under callgrind instead of seconds "
+                         "(default page: 0)")
     a = ap.parse_args(argv)
     if len(a.versions) < 2:
         ap.error("give at least two versions")
@@ -169,6 +300,13 @@ def main(argv=None) -> int:
             scene.parent.mkdir(parents=True, exist_ok=True)
             generate_halls(scene, halls=27, subdiv=2)
     pages = [int(x) for x in a.pages.split(",")] if a.pages else None
+    if a.count:
+        res = run_count(a.versions, scene, pages or [0])
+        res["machine"] = machine()
+        print(count_table(res))
+        if a.json:
+            a.json.write_text(json.dumps(res, indent=1, default=str))
+        return 0
     res = run(a.versions, scene, pages, a.repeat)
     res["machine"] = machine()
     m = res["machine"]

@@ -65,3 +65,38 @@ def test_hinted_redraw_on_the_room(tmp_path, gl_session):
                                                                  "bake.frag@work+hint"]
     assert res["versions"][1]["identical_to_first"]
     gl_session.make_current()
+
+
+def test_count_parses_callgrind_and_prints_the_table():
+    """--count's parts that need no valgrind: the log's total and the table."""
+    log = "==123== Events    : Ir\n==123== Collected : 1968745648\n==123==\n"
+    assert bench_shader_ab.parse_collected(log) == 1968745648
+    with pytest.raises(RuntimeError, match="no 'Collected'"):
+        bench_shader_ab.parse_collected("==1== killed\n")
+    res = {"pages": [0], "faces": {0: 12},
+           "versions": [{"label": "bake.frag@HEAD", "ir": {0: 200}, "total_ir": 200,
+                         "ratio": 1.0},
+                        {"label": "bake.frag@work", "ir": {0: 150}, "total_ir": 150,
+                         "ratio": 0.75}]}
+    text = bench_shader_ab.count_table(res)
+    assert "| 0 | 12 | 200 | 150 |" in text and "(0.7500x)" in text
+
+
+@pytest.mark.slow
+@pytest.mark.gl
+@pytest.mark.skipif(subprocess.run(["which", "valgrind"], capture_output=True).returncode != 0,
+                    reason="valgrind not installed")
+def test_count_a_shader_change_on_a_small_page(tmp_path):
+    """--count end to end on the 1-hall building's smallest page: a version with an extra
+    loop of work per texel executes more instructions than the checkout's."""
+    from gpubake.scenegen import generate_halls
+
+    scene = tmp_path / "hall.glb"
+    generate_halls(scene, halls=1, subdiv=0)
+    heavier = tmp_path / "bake.frag"
+    src = (ROOT / "shaders" / "bake.frag").read_text()
+    heavier.write_text(src.replace("    o_lum = vec4(L, 1.0);",
+                                   "    for (int k = 0; k < 20; ++k) L = sqrt(L * L + 1e-9);\n"
+                                   "    o_lum = vec4(L, 1.0);"))
+    res = bench_shader_ab.run_count(["bake.frag@work", f"bake.frag={heavier}"], scene, [0])
+    assert res["versions"][1]["total_ir"] > res["versions"][0]["total_ir"] > 0
