@@ -92,7 +92,7 @@ def test_count_a_shader_change_on_a_small_page(tmp_path):
     from gpubake.scenegen import generate_halls
 
     scene = tmp_path / "hall.glb"
-    generate_halls(scene, halls=1, subdiv=0)
+    generate_halls(scene, halls=1, subdiv=1)
     heavier = tmp_path / "bake.frag"
     src = (ROOT / "shaders" / "bake.frag").read_text()
     heavier.write_text(src.replace("    o_lum = vec4(L, 1.0);",
