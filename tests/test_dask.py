@@ -29,12 +29,32 @@ def cluster(gl_ctx):
         yield c
 
 
+def _pixel_diff(a: Path, b: Path) -> str:
+    """Where two pages differ (for the failure message): texels, max |difference|, box."""
+    import numpy as np
+
+    from gpubake.exchange.images import read_uint8
+
+    pa, pb = read_uint8(a), read_uint8(b)
+    if pa is None or pb is None:
+        return "not decodable"
+    if pa.shape != pb.shape:
+        return f"shapes {pa.shape} vs {pb.shape}"
+    d = np.abs(pa.astype(np.int16) - pb.astype(np.int16)).max(axis=2)
+    ys, xs = np.nonzero(d)
+    if not ys.size:
+        return "same pixels (PNG bytes differ)"
+    return (f"{ys.size} texels differ, max {int(d.max())}, rows {ys.min()}-{ys.max()}, "
+            f"columns {xs.min()}-{xs.max()}")
+
+
 def same_outputs(a: Path, b: Path) -> list[str]:
     names = sorted(os.listdir(a))
     assert names == sorted(os.listdir(b))
     differ = [n for n in names if n != "report.json"
               and not filecmp.cmp(a / n, b / n, shallow=False)]
-    assert not differ, f"differ: {differ}"
+    assert not differ, f"differ: {differ}; " + "; ".join(
+        f"{n}: {_pixel_diff(a / n, b / n)}" for n in differ if n.endswith(".png"))
     return names
 
 
