@@ -222,13 +222,15 @@ _ONE_BITS = np.int64(1023 << 52)
 _LN2 = math.log(2.0)
 
 
-def _runs(group: np.ndarray, group_w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _runs(group: np.ndarray, group_w: np.ndarray, change: np.ndarray | None = None
+          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(starts, weights, lengths) of the runs of equal ``group`` (cut every
-    :data:`GROUP_RUN` texels too), the weights checked."""
+    :data:`GROUP_RUN` texels too), the weights checked. change: ``group[1:] !=
+    group[:-1]`` when the caller has it."""
     n = group.size
     cut = np.zeros(n, dtype=bool)
     cut[::GROUP_RUN] = True
-    cut[1:] |= group[1:] != group[:-1]
+    cut[1:] |= group[1:] != group[:-1] if change is None else change
     starts = np.flatnonzero(cut)
     run_w = group_w[group[starts]]
     w_lo, w_hi = float(run_w.min()), float(run_w.max())
@@ -343,10 +345,11 @@ class StatsAccumulator:
                              "arrays")
         if not y.size:
             return
-        if (np.count_nonzero(group[1:] != group[:-1]) + 1) * GROUP_SHORT > y.size:
+        change = group[1:] != group[:-1]
+        if (np.count_nonzero(change) + 1) * GROUP_SHORT > y.size:
             self.add_values(y, group_w[group])  # short runs (small faces): a log per texel
             return
-        starts, run_w, lens = _runs(group, group_w)
+        starts, run_w, lens = _runs(group, group_w, change)
         lo, hi = float(y.min()), float(y.max())
         if not (math.isfinite(lo) and math.isfinite(hi)):
             raise ValueError(f"{int((~np.isfinite(y)).sum())} covered texels have non-finite L")

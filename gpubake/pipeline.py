@@ -109,18 +109,8 @@ def page_values(lum: np.ndarray, owner: np.ndarray, face_area: np.ndarray,
     """Compact statistics input of one page: ``(y, w)``, (n,) float64 CIE Y
     (:func:`gpubake.colour.luminance` in float64) and world area of its n covered
     texels, row-major.  lum (H, W, 3) float32, owner (H, W) int32 (-1 uncovered)."""
-    from .colour import y_weights
-
-    wr, wg, wb = y_weights(primaries)
-    # float64 products of the float32 channels with float64 weights, summed in order, over
-    # the whole page (channel views: a page store's RGBA rows are read in place, cheaper
-    # than gathering the covered texels first), then the covered texels, row-major
-    lum = np.asarray(lum)
-    y = lum[:, :, 0] * np.float64(wr)
-    y += lum[:, :, 1] * np.float64(wg)
-    y += lum[:, :, 2] * np.float64(wb)
-    cov = owner >= 0
-    return y[cov], face_area[owner[cov]]
+    y, face = page_groups(lum, owner, primaries)
+    return y, face_area[face]
 
 
 def page_groups(lum: np.ndarray, owner: np.ndarray, primaries: str
@@ -131,6 +121,9 @@ def page_groups(lum: np.ndarray, owner: np.ndarray, primaries: str
     from .colour import y_weights
 
     wr, wg, wb = y_weights(primaries)
+    # float64 products of the float32 channels with float64 weights, summed in order, over
+    # the whole page (channel views: a page store's RGBA rows are read in place, cheaper
+    # than gathering the covered texels first), then the covered texels, row-major
     lum = np.asarray(lum)
     y = lum[:, :, 0] * np.float64(wr)
     y += lum[:, :, 1] * np.float64(wg)
