@@ -123,27 +123,25 @@ def page_pngs(out: Path) -> list[Path]:
     return sorted(p for p in out.rglob("atlas_*.png"))
 
 
-def layout_sizes(scene_path: Path) -> list[tuple[int, int]]:
-    """The page sizes of the scene's layout with default options (as the bake makes it)."""
-    from gpubake.exchange.gltf import load_gltf
+def layout_sizes(scene) -> list[tuple[int, int]]:
+    """The page sizes of the (loaded) scene's layout with default options (as the bake
+    makes it)."""
     from gpubake.layout import make_charts, pack_charts
     from gpubake.options import BakeOptions
 
     opts = BakeOptions()
-    scene = load_gltf(str(scene_path))
     layout = pack_charts(scene, make_charts(scene, opts.layout), opts.layout)
     return [tuple(int(v) for v in s) for s in layout.page_sizes]
 
 
-def fill_probe(scene_path: Path, sizes: list[tuple[int, int]], reps: int = 3) -> dict:
-    """(a) fill and (b) float read-back (and the owner read) per page size: medians."""
+def fill_probe(scene, sizes: list[tuple[int, int]], reps: int = 3) -> dict:
+    """(a) fill and (b) float read-back (and the owner read) per page size of the
+    (loaded) scene: medians."""
     import numpy as np
 
-    from gpubake.exchange.gltf import load_gltf
     from gpubake.gl.bake import GLBaker
     from gpubake.gl.session import shared_session
 
-    scene = load_gltf(str(scene_path))
     session = shared_session()
     ctx = session.make_current()
     baker = GLBaker(session, scene.materials, scene.textures)
@@ -179,10 +177,11 @@ def floor(scene_path: Path, sizes: list[tuple[int, int]], pngs: list[Path],
     the mean of that and this one (both kept: ``fill_before_s``, ``fill_after_s``...)."""
     import OpenImageIO as oiio
 
+    from gpubake.exchange.gltf import load_gltf
     from gpubake.exchange.images import PNG_COMPRESSION, _encode, write_image
     from gpubake.outdir import atomic_file
 
-    after = fill_probe(scene_path, sizes, reps)
+    after = fill_probe(load_gltf(str(scene_path)), sizes, reps)
     if before is not None:  # a size only the final layout has (minimisation): after's
         before = {k: before.get(k, v) for k, v in after.items()}
     per_size = {}
@@ -236,7 +235,11 @@ def run(halls: int, subdiv: int, repeat: int, timeout: float, cache: Path,
     scene, info = hall_scene(halls, subdiv, cache)
     # the floor's fill and read-back right before the bakes too (its mean with the one
     # after them is the floor): the page sizes of the same layout
-    before = fill_probe(scene, sorted(set(layout_sizes(scene))))
+    from gpubake.exchange.gltf import load_gltf
+
+    loaded = load_gltf(str(scene))  # once for both (the bake loads its own)
+    before = fill_probe(loaded, sorted(set(layout_sizes(loaded))))
+    del loaded
     runs = []
     also: dict[str, list[dict]] = {v: [] for v in variants}
     with tempfile.TemporaryDirectory(prefix="gpubake-floor-bake-") as d:

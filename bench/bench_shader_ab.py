@@ -240,27 +240,28 @@ def run_count(specs: list[str], scene_path: Path, pages: list[int]) -> dict:
             "count": True}
 
 
-def count_table(res: dict) -> str:
+def _page_rows(res: dict, unit: str, cell, total) -> list[str]:
+    """The per-page Markdown rows of a run: a column per version, ``cell(v, p)`` per
+    page, ``total(v)`` in the last row."""
     vs = res["versions"]
-    out = ["| page | faces | " + " | ".join(f"`{v['label']}` Ir" for v in vs) + " |",
+    out = ["| page | faces | " + " | ".join(f"`{v['label']}` {unit}" for v in vs) + " |",
            "|---|---|" + "---|" * len(vs)]
     for p in res["pages"]:
-        out.append(f"| {p} | {res['faces'][p]:,} | " + " | ".join(
-            f"{v['ir'][p]:,}" for v in vs) + " |")
-    out.append("| **total** | | " + " | ".join(
-        f"**{v['total_ir']:,}** ({v['ratio']:.4f}x)" for v in vs) + " |")
-    return "\n".join(out)
+        out.append(f"| {p} | {res['faces'][p]:,} | " + " | ".join(cell(v, p) for v in vs)
+                   + " |")
+    out.append("| **total** | | " + " | ".join(total(v) for v in vs) + " |")
+    return out
+
+
+def count_table(res: dict) -> str:
+    return "\n".join(_page_rows(res, "Ir", lambda v, p: f"{v['ir'][p]:,}",
+                                lambda v: f"**{v['total_ir']:,}** ({v['ratio']:.4f}x)"))
 
 
 def table(res: dict) -> str:
     vs = res["versions"]
-    out = ["| page | faces | " + " | ".join(f"`{v['label']}` s" for v in vs) + " |",
-           "|---|---|" + "---|" * len(vs)]
-    for p in res["pages"]:
-        out.append(f"| {p} | {res['faces'][p]:,} | " + " | ".join(
-            f"{v['median_s'][p]:.3f}" for v in vs) + " |")
-    out.append("| **total** | | " + " | ".join(
-        f"**{v['total_s']:.3f}** ({v['ratio']:.3f}x)" for v in vs) + " |")
+    out = _page_rows(res, "s", lambda v, p: f"{v['median_s'][p]:.3f}",
+                     lambda v: f"**{v['total_s']:.3f}** ({v['ratio']:.3f}x)")
     out.append("")
     out.append("bit-identical to the first version: " + ", ".join(
         f"`{v['label']}` {'yes' if v['identical_to_first'] else 'NO'}" for v in vs[1:]))
