@@ -175,6 +175,9 @@ class Ceiling:
         ctx = self.ctx
         mat = self.baker.materials[mat_index]
         feats = tuple(sorted(mat.features()))
+        if "TEXTURED" in feats:  # the texture's wrap modes compiled in, as GLBaker does
+            tex = self.baker.textures[mat.texture]
+            feats += (f"WRAP_S {int(tex.wrap_s)}", f"WRAP_T {int(tex.wrap_t)}")
         prog = self._program(feats)
         w, h = size
         tris = np.array([[[0, 0], [w, 0], [w, h]], [[0, 0], [w, h], [0, h]]], np.float32)
@@ -210,7 +213,6 @@ class Ceiling:
             tex = self.baker.textures[mat.texture]
             self.baker._texture(mat.texture).use(0)
             prog["u_tex"].value = 0
-            prog["u_wrap"].value = (tex.wrap_s, tex.wrap_t)
         vao.render(moderngl.TRIANGLES)
         ctx.finish()
         t1 = time.perf_counter()

@@ -168,10 +168,12 @@ def _signal(sync: Path, mine: str, theirs: str) -> None:
         time.sleep(0.05)
 
 
-def _wait(path: Path, proc: subprocess.Popen, what: str) -> None:
+def _wait(path: Path, proc: subprocess.Popen, what: str, log: Path | None = None) -> None:
     while not path.exists():
         if proc.poll() is not None:
-            raise RuntimeError(f"the valgrind child exited ({proc.returncode}) before {what}")
+            tail = log.read_text(errors="replace")[-3000:] if log is not None else ""
+            raise RuntimeError(f"the valgrind child exited ({proc.returncode}) before "
+                               f"{what}" + (f"; its log ends:\n{tail}" if tail else ""))
         time.sleep(0.2)
 
 
@@ -196,11 +198,11 @@ def count_draw(spec: str, pkl: Path, work: Path) -> int:
         proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, cwd=ROOT,
                                 env={**os.environ, "LP_NUM_THREADS": "0"})
     try:
-        _wait(sync / "ready", proc, "its warm-up draws")
+        _wait(sync / "ready", proc, "its warm-up draws", log)
         subprocess.run(["callgrind_control", "-i", "on", str(proc.pid)], check=True,
                        capture_output=True)
         (sync / "go").touch()
-        _wait(sync / "done", proc, "its draw")
+        _wait(sync / "done", proc, "its draw", log)
         subprocess.run(["callgrind_control", "-i", "off", str(proc.pid)], check=True,
                        capture_output=True)
         (sync / "end").touch()

@@ -1,7 +1,8 @@
 // Ceiling of the bake (bench/bench_bake.py): the per-texel luminance arithmetic of
 // shaders/bake.frag -- barycentrics of the texel centre from the three edge
 // functions in double precision (bake.frag's bary_dp inside a face; E+/E- with
-// their float32 rounding, the texture coordinate in double), material parameters fetched from the same 2 x M table,
+// their float32 rounding, the texture coordinate in double), material parameters read
+// once per vertex from the same 2 x M table (bake.geom: once per face),
 // interpolation of E+ (E-, uv0), bilinear texture lookup with wrap modes on integer
 // texel indices, L = color tex (kd E+ + ktd E-)/pi + color tex SelfLum, the same two
 // outputs -- but no coverage emulation (no separating-axis test, no nearest point,
@@ -14,12 +15,13 @@ flat in vec3 g_en[3];
 #ifdef TEXTURED
 flat in dvec2 g_uv[3];
 flat in ivec2 g_uvbase;
-uniform sampler2D u_tex;
-uniform ivec2 u_wrap;
+uniform sampler2D u_tex;  // wrap modes: texture.glsl (WRAP_S / WRAP_T or u_wrap)
 #endif
 flat in int g_face;
-flat in int g_mat;
-uniform sampler2D u_mats;  // 2 x M: (color.rgb, kd), (self_luminance.rgb, ktd)
+flat in vec4 g_m0;  // the material row, read per vertex as bake.geom reads it per face
+#if defined(TRANSMISSIVE) || defined(EMISSIVE)
+flat in vec4 g_m1;
+#endif
 
 layout(location = 0) out vec4 o_lum;
 layout(location = 1) out int o_face;
@@ -38,10 +40,10 @@ void main() {
     dvec3 ed = dvec3(b.x * d.y - b.y * d.x, d.x * a.y - d.y * a.x, a.x * b.y - a.y * b.x);
     dvec3 wd = max(ed / (ed.x + ed.y + ed.z), 0.0lf);
     vec3 wf = vec3(wd);
-    vec4 m0 = texelFetch(u_mats, ivec2(0, g_mat), 0);
+    vec4 m0 = g_m0;
     vec3 e = m0.w * (wf.x * g_ep[0] + wf.y * g_ep[1] + wf.z * g_ep[2]);
 #if defined(TRANSMISSIVE) || defined(EMISSIVE)
-    vec4 m1 = texelFetch(u_mats, ivec2(1, g_mat), 0);
+    vec4 m1 = g_m1;
 #endif
 #ifdef TRANSMISSIVE
     e += m1.w * (wf.x * g_en[0] + wf.y * g_en[1] + wf.z * g_en[2]);

@@ -21,7 +21,11 @@ flat out dvec2 g_uv[3];
 flat out ivec2 g_uvbase;
 #endif
 flat out int g_face;
-flat out int g_mat;
+flat out vec4 g_m0;
+#if defined(TRANSMISSIVE) || defined(EMISSIVE)
+flat out vec4 g_m1;
+#endif
+uniform sampler2D u_mats;  // 2 x M: (color.rgb, kd), (self_luminance.rgb, ktd)
 uniform vec2 u_page_size;
 uniform int u_mat;
 
@@ -36,6 +40,9 @@ void main() {
     g_uvbase = ivec2(-3, 5);
 #endif
     g_face = gl_VertexID / 3;
-    g_mat = u_mat;
+    g_m0 = texelFetch(u_mats, ivec2(0, u_mat), 0);
+#if defined(TRANSMISSIVE) || defined(EMISSIVE)
+    g_m1 = texelFetch(u_mats, ivec2(1, u_mat), 0);
+#endif
     gl_Position = vec4(in_pos / u_page_size * 2.0 - 1.0, 0.0, 1.0);
 }

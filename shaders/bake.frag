@@ -22,11 +22,15 @@ flat in vec3 g_en[3];
 #ifdef TEXTURED
 flat in dvec2 g_uv[3];  // texture pixel coordinates (u W - 0.5, v H - 0.5) minus g_uvbase
 flat in ivec2 g_uvbase;  // whole pixels taken out of g_uv per face (keeps float32 precision)
-uniform sampler2D u_tex;
-uniform ivec2 u_wrap;  // GL wrap enums for s and t
+uniform sampler2D u_tex;  // wrap modes: texture.glsl
 #endif
 flat in int g_face;
-flat in int g_mat;
+// the face's material row (bake.geom fetches it once per face): (color.rgb, kd) and, for
+// the variants that read it, (self_luminance.rgb, ktd)
+flat in vec4 g_m0;
+#if defined(TRANSMISSIVE) || defined(EMISSIVE)
+flat in vec4 g_m1;
+#endif
 
 #ifdef OWNED
 // the page's owner map from an earlier draw of the same faces (face index + 1 per texel,
@@ -34,9 +38,6 @@ flat in int g_mat;
 // the ownership distance and the depth test are not needed
 uniform isampler2D u_owner;
 #endif
-
-// material table, one row per material: (color.rgb, kd), (self_luminance.rgb, ktd)
-uniform sampler2D u_mats;
 
 layout(location = 0) out vec4 o_lum;
 layout(location = 1) out int o_face;
@@ -183,10 +184,10 @@ void main() {
 
     dvec3 wd = bary_dp(RD[0], RD[1], RD[2], w);
     vec3 wf = vec3(wd);
-    vec4 m0 = texelFetch(u_mats, ivec2(0, g_mat), 0);
+    vec4 m0 = g_m0;
     vec3 e = m0.w * (wf.x * g_ep[0] + wf.y * g_ep[1] + wf.z * g_ep[2]);
 #if defined(TRANSMISSIVE) || defined(EMISSIVE)
-    vec4 m1 = texelFetch(u_mats, ivec2(1, g_mat), 0);
+    vec4 m1 = g_m1;
 #endif
 #ifdef TRANSMISSIVE
     e += m1.w * (wf.x * g_en[0] + wf.y * g_en[1] + wf.z * g_en[2]);

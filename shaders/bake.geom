@@ -29,6 +29,14 @@ flat in ivec2 v_uvbase[];
 
 uniform vec2 u_page_size;
 uniform int u_face_base;
+// material table, one row per material: (color.rgb, kd), (self_luminance.rgb, ktd); read
+// here once per face, not per fragment (a texel fetch is a function call per 8 fragments
+// on llvmpipe: ~5 % of a draw)
+uniform sampler2D u_mats;
+vec4 mat0;
+#if defined(TRANSMISSIVE) || defined(EMISSIVE)
+vec4 mat1;
+#endif
 
 flat out vec2 g_p[3];
 flat out vec3 g_ep[3];
@@ -40,7 +48,10 @@ flat out dvec2 g_uv[3];
 flat out ivec2 g_uvbase;
 #endif
 flat out int g_face;
-flat out int g_mat;
+flat out vec4 g_m0;
+#if defined(TRANSMISSIVE) || defined(EMISSIVE)
+flat out vec4 g_m1;
+#endif
 
 const float COVER_EPS = 1.0 / 256.0;
 // the push of the edges of a face deep inside the drawn faces
@@ -72,7 +83,10 @@ void emit_vertex(vec2 v, vec2 p0, vec2 p1, vec2 p2) {
     g_uvbase = v_uvbase[0];
 #endif
     g_face = u_face_base + gl_PrimitiveIDIn;
-    g_mat = v_mat[0];
+    g_m0 = mat0;
+#if defined(TRANSMISSIVE) || defined(EMISSIVE)
+    g_m1 = mat1;
+#endif
     gl_Position = vec4(v / u_page_size * 2.0 - 1.0, 0.0, 1.0);
     EmitVertex();
 }
@@ -97,7 +111,10 @@ void emit_polygon(vec2 poly[8], int n, vec2 p0, vec2 p1, vec2 p2) {
         g_uvbase = v_uvbase[0];
 #endif
         g_face = u_face_base + gl_PrimitiveIDIn;
-        g_mat = v_mat[0];
+        g_m0 = mat0;
+#if defined(TRANSMISSIVE) || defined(EMISSIVE)
+        g_m1 = mat1;
+#endif
         gl_Position = vec4(poly[idx] / u_page_size * 2.0 - 1.0, 0.0, 1.0);
         EmitVertex();
     }
@@ -109,6 +126,10 @@ void main() {
     float a2 = cross2(p1 - p0, p2 - p0);
     if (a2 == 0.0) return;  // zero area in the lightmap: covers no texel with area > 0
     float s = a2 > 0.0 ? 1.0 : -1.0;
+    mat0 = texelFetch(u_mats, ivec2(0, v_mat[0]), 0);
+#if defined(TRANSMISSIVE) || defined(EMISSIVE)
+    mat1 = texelFetch(u_mats, ivec2(1, v_mat[0]), 0);
+#endif
 
     vec2 P[3] = vec2[3](p0, p1, p2);
     // the three edge lines pushed outwards by the square's support: dot(N[e], x) = C[e]

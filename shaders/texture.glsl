@@ -10,6 +10,18 @@
 // float multiply where that is exact, and each axis is wrapped once: the second index
 // (i + 1) follows from the first (BENCHMARKS.md, section 10).
 
+// The wrap modes (GL enums for s and t): compile-time constants when the draw's texture
+// is known (WRAP_S and WRAP_T defined: gpubake.gl.bake compiles one variant per pair of
+// modes), so that only that mode's arithmetic is compiled -- llvmpipe runs every branch
+// of wrap_pair for every fragment otherwise (three modes, two of them with a modulo, on
+// each axis); else the uniform u_wrap.
+#if defined(WRAP_S) && defined(WRAP_T)
+const ivec2 TEX_WRAP = ivec2(WRAP_S, WRAP_T);
+#else
+uniform ivec2 u_wrap;
+#define TEX_WRAP u_wrap
+#endif
+
 // i mod n in [0, n). For |i| < 2^22 the float quotient i * fl(1/n) is within
 // 2^-23 |i / n| < 0.5 / n of i / n, closer than the distance 1 / n between quotients
 // of whole numbers, so its truncation (towards zero) is floor(i / n) or one off and the
@@ -48,7 +60,7 @@ vec3 sample_bilinear(dvec2 x) {
     dvec2 f0 = floor(x);
     vec2 f = vec2(x - f0);
     ivec2 i0 = ivec2(f0) + g_uvbase;
-    ivec2 xs = wrap_pair(i0.x, size.x, u_wrap.x), ys = wrap_pair(i0.y, size.y, u_wrap.y);
+    ivec2 xs = wrap_pair(i0.x, size.x, TEX_WRAP.x), ys = wrap_pair(i0.y, size.y, TEX_WRAP.y);
     vec3 t00 = texelFetch(u_tex, ivec2(xs.x, ys.x), 0).rgb;
     vec3 t10 = texelFetch(u_tex, ivec2(xs.y, ys.x), 0).rgb;
     vec3 t01 = texelFetch(u_tex, ivec2(xs.x, ys.y), 0).rgb;

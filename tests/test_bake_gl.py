@@ -168,9 +168,11 @@ def test_random_vertex_values_on_well_shaped_triangles(gl_session):
     _assert_close(*_compare(gl_session, faces, mats, [], (128, 128)))
 
 
-@pytest.mark.parametrize("wrap", [REPEAT, CLAMP_TO_EDGE, MIRRORED_REPEAT])
+@pytest.mark.parametrize("wrap", [REPEAT, CLAMP_TO_EDGE, MIRRORED_REPEAT,
+                                  (REPEAT, MIRRORED_REPEAT), (CLAMP_TO_EDGE, REPEAT)])
 def test_textured_tiled_uv(gl_session, wrap):
-    """uv0 up to 1e4 (tiled textures): the per-face integer shift keeps float32 exact."""
+    """uv0 up to 1e4 (tiled textures): the per-face integer shift keeps float32 exact.
+    Mixed (s, t) modes: each axis gets its own mode compiled in (WRAP_S, WRAP_T)."""
     from gpubake.layout import uv0_offset
 
     rng = np.random.default_rng(3)
@@ -180,9 +182,9 @@ def test_textured_tiled_uv(gl_session, wrap):
     rot = rng.normal(size=(800, 2, 2)) * 0.05
     raw = np.einsum("fij,fkj->fki", rot, xy.astype(np.float64))
     raw = raw + rng.integers(0, 10_000, (800, 1, 2))
-    ws = np.full(800, wrap)
-    uv = raw - uv0_offset(raw, ws, ws)
-    tex = Texture("t", smooth_texture(rng, 17, 23), wrap, wrap)
+    wrap_s, wrap_t = wrap if isinstance(wrap, tuple) else (wrap, wrap)
+    uv = raw - uv0_offset(raw, np.full(800, wrap_s), np.full(800, wrap_t))
+    tex = Texture("t", smooth_texture(rng, 17, 23), wrap_s, wrap_t)
     faces = _faces(xy, rng)
     faces = FaceData(faces.xy, faces.e_front, faces.e_back, uv, faces.material)
     mats = [Material("m", kd=0.7, texture=0, self_luminance=(5, 5, 5))]

@@ -16,7 +16,6 @@ pytestmark = pytest.mark.gl
 # texture.glsl refers to the bake's texture inputs (sample_bilinear); declared here
 _FRAG = """
 uniform sampler2D u_tex;
-uniform ivec2 u_wrap;
 ivec2 g_uvbase;
 uniform isampler2D u_cases;  // (i, n, mode) per texel of one row
 layout(location = 0) out ivec2 o_pair;
@@ -24,7 +23,7 @@ layout(location = 0) out ivec2 o_pair;
 void main() {
     g_uvbase = ivec2(0);
     ivec3 c = texelFetch(u_cases, ivec2(gl_FragCoord.xy), 0).xyz;
-    o_pair = wrap_pair(c.x, c.y, c.z);
+    o_pair = wrap_pair(c.x, c.y, MODE);
 }
 """
 
@@ -63,14 +62,19 @@ def _cases() -> list[tuple[int, int, int]]:
     return out
 
 
+@pytest.mark.parametrize("mode", [None, REPEAT, MIRRORED_REPEAT, CLAMP_TO_EDGE])
 @pytest.mark.parametrize("far", [False, True])
-def test_wrap_pair_matches_python(ctx, gl_session, far):
+def test_wrap_pair_matches_python(ctx, gl_session, far, mode):
     """Every case with FAR_TEXCOORDS; without it, those the CPU lets through
-    (|i| < 2^22: gpubake.gl.bake.far_texcoords)."""
+    (|i| < 2^22: gpubake.gl.bake.far_texcoords). mode None: the mode read per texel (a
+    uniform's path); else that mode's cases with the mode a compile-time constant, as
+    the bake compiles it (WRAP_S, WRAP_T): its branches folded away."""
     import moderngl
 
-    cases = np.array([c for c in _cases() if far or abs(c[0]) < 2 ** 22], np.int32)
+    cases = np.array([c for c in _cases() if (far or abs(c[0]) < 2 ** 22)
+                      and (mode is None or c[2] == mode)], np.int32)
     defs = {"FAR_TEXCOORDS": True} if far else {}
+    defs["MODE"] = "c.z" if mode is None else mode
     width = 1024
     rows = -(-len(cases) // width)
     data = np.zeros((rows * width, 3), np.int32)

@@ -412,6 +412,8 @@ class GLBaker:
                                                    (tex.wrap_s, tex.wrap_t))
                 if far_texcoords(local, base):
                     defs["FAR_TEXCOORDS"] = True
+                # the texture's wrap modes compiled in (shaders/texture.glsl)
+                defs["WRAP_S"], defs["WRAP_T"] = int(tex.wrap_s), int(tex.wrap_t)
                 cols.append(local)
                 cols.append(np.repeat(base[:, None, :], 3, axis=1))
                 names += ["in_uv", "in_uvbase"]
@@ -436,7 +438,6 @@ class GLBaker:
                 tex = self.textures[mat.texture]
                 self._texture(mat.texture).use(0)
                 prog["u_tex"].value = 0
-                prog["u_wrap"].value = (tex.wrap_s, tex.wrap_t)
             vao.render(moderngl.TRIANGLES)
             self.draw_calls += 1
             vao.release()
