@@ -257,8 +257,12 @@ class GLBaker:
         if tex is None:
             px = self.textures[index].pixels
             h, w = px.shape[:2]
-            tex = self.ctx.texture((w, h), 3, np.ascontiguousarray(px, np.float32).tobytes(),
-                                   dtype="f4")
+            # RGBA32F, the alpha unused: llvmpipe fetches a 16-byte texel for less than a
+            # 12-byte one (-6 to -7 % of a textured draw's instructions, BENCHMARKS.md
+            # section 10), for a third more texture memory
+            rgba = np.ones((h, w, 4), np.float32)
+            rgba[:, :, :3] = px
+            tex = self.ctx.texture((w, h), 4, rgba, dtype="f4")
             tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
             self._tex[index] = tex
         return tex
