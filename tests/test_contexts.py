@@ -300,13 +300,15 @@ def test_baker_and_colour_release_their_objects(gl_session):
     first16 = [baker._fbo, baker._lum, baker._owner, baker._depth]
     baker.bake_page(2, (32, 32), tex_faces)  # pages alternating sizes reuse their targets
     assert baker._lum is lum32 and baker.draw_calls == 3
-    baker.bake_page(3, (8, 8), tex_faces)  # a third size: the least recently used goes
+    hinted = baker.bake_page(3, (8, 8), tex_faces)  # a third size: the least recently used goes
+    baker.bake_page(3, (8, 8), tex_faces, owner_hint=hinted.owner)  # a redraw's hint texture
+    assert len(baker._hints) == 1
     for obj in first16:
         assert type(obj.mglo).__name__ == "InvalidObject", obj
     assert type(lum32.mglo).__name__ != "InvalidObject"
-    held = [*baker._tex.values(), baker._mats, baker._fbo, baker._lum, baker._owner,
-            baker._depth, lum32]
-    assert len(held) == 7 and all(o is not None for o in held)
+    held = [*baker._tex.values(), *baker._hints.values(), baker._mats, baker._fbo,
+            baker._lum, baker._owner, baker._depth, lum32]
+    assert len(held) == 8 and all(o is not None for o in held)
     from gpubake import colour as C
 
     L = np.random.default_rng(1).uniform(0, 100, (8, 8, 3)).astype(np.float32)

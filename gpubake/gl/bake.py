@@ -305,14 +305,15 @@ class GLBaker:
         return self._fbo
 
     def release(self) -> None:
-        """Free the textures, framebuffer and material table (idempotent). Baking with a
-        released baker raises GLSessionReleasedError."""
+        """Free the textures, owner-hint textures, framebuffers and material table
+        (idempotent). Baking with a released baker raises GLSessionReleasedError."""
         if self._released:
             return
         self._released = True
         self._release_targets()
-        self.session.release_objects(*self._tex.values(), self._mats)
+        self.session.release_objects(*self._tex.values(), *self._hints.values(), self._mats)
         self._tex.clear()
+        self._hints.clear()
         self._mats = None
         self._fbo = self._lum = self._owner = self._depth = None
 
