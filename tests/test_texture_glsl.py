@@ -1,7 +1,8 @@
 """shaders/texture.glsl's integer wrap arithmetic, run on the GL and compared with
 Python's: ``pmod`` (float quotient for |i| < 2^22, double quotient beyond in the
-``FAR_TEXCOORDS`` variant, one correction step) and ``wrap_pair`` (the indices of i
-and i + 1 under each glTF wrap mode)."""
+``FAR_TEXCOORDS`` variant, one correction step) and ``gather_lo`` (the indices of i
+and i + 1 under each glTF wrap mode, as a textureGather footprint under the sampler's
+REPEAT or CLAMP_TO_EDGE, possibly reversed)."""
 
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ layout(location = 0) out ivec2 o_pair;
 void main() {
     g_uvbase = ivec2(0);
     ivec3 c = texelFetch(u_cases, ivec2(gl_FragCoord.xy), 0).xyz;
-    o_pair = wrap_pair(c.x, c.y, MODE);
+    o_pair = gather_lo(c.x, c.y, MODE);
 }
 """
 
@@ -62,9 +63,19 @@ def _cases() -> list[tuple[int, int, int]]:
     return out
 
 
+def _from_gather(lo: int, swap: int, n: int, mode: int) -> tuple[int, int]:
+    """The pair a textureGather footprint (lo, lo + 1) gives under the sampler wrap
+    gpubake.gl.bake sets (REPEAT for REPEAT, else CLAMP_TO_EDGE), reversed by swap."""
+    if mode == REPEAT:
+        a, b = lo % n, (lo + 1) % n
+    else:
+        a, b = min(max(lo, 0), n - 1), min(max(lo + 1, 0), n - 1)
+    return (b, a) if swap else (a, b)
+
+
 @pytest.mark.parametrize("mode", [None, REPEAT, MIRRORED_REPEAT, CLAMP_TO_EDGE])
 @pytest.mark.parametrize("far", [False, True])
-def test_wrap_pair_matches_python(ctx, gl_session, far, mode):
+def test_wrap_pairs_match_python(ctx, gl_session, far, mode):
     """Every case with FAR_TEXCOORDS; without it, those the CPU lets through
     (|i| < 2^22: gpubake.gl.bake.far_texcoords). mode None: the mode read per texel (a
     uniform's path); else that mode's cases with the mode a compile-time constant, as
@@ -102,5 +113,9 @@ def test_wrap_pair_matches_python(ctx, gl_session, far, mode):
         # re-binds its bound framebuffer after creating the next one: a deleted name)
         gl_session.release_objects(vao, fbo, out, tex, prog)
     want = np.array([_expected(int(i), int(n), int(m)) for i, n, m in cases], np.int32)
+    assert (np.abs(got[:, 0]) < 2 ** 22).all()  # within the footprint's float margin
+    assert set(np.unique(got[:, 1])) <= {0, 1}
+    got = np.array([_from_gather(int(lo), int(sw), int(n), int(m))
+                    for (lo, sw), (_, n, m) in zip(got, cases)], np.int32)
     bad = np.flatnonzero((got != want).any(axis=1))
     assert bad.size == 0, [(tuple(cases[k]), tuple(got[k]), tuple(want[k])) for k in bad[:10]]

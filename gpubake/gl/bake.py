@@ -18,6 +18,7 @@ import numpy as np
 
 from ..stages import (
     CLAMP_TO_EDGE,
+    REPEAT,
     WRAP_PERIOD,
     BakedPage,
     FaceData,
@@ -264,6 +265,11 @@ class GLBaker:
             rgba[:, :, :3] = px
             tex = self.ctx.texture((w, h), 4, rgba, dtype="f4")
             tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+            # the sampler's wrap for textureGather's footprint (shaders/texture.glsl's
+            # gather_lo): REPEAT as it is, CLAMP_TO_EDGE and MIRRORED_REPEAT clamped (the
+            # mirror is applied to the indices in the shader)
+            t = self.textures[index]
+            tex.repeat_x, tex.repeat_y = t.wrap_s == REPEAT, t.wrap_t == REPEAT
             self._tex[index] = tex
         return tex
 
