@@ -38,9 +38,9 @@ def test_mixed_files_refused():
 @pytest.mark.gl
 def test_same_and_changed_lookup_on_the_room(tmp_path, gl_session):
     work = (ROOT / "shaders" / "texture.glsl").read_text()
-    # the neighbour index of REPEAT no longer wraps: a different page wherever a textured
-    # face reaches its texture's last column
-    bad = work.replace("return ivec2(m, m + 1 == n ? 0 : m + 1);", "return ivec2(m, m);")
+    # REPEAT's footprint taken backwards (the two texels of a pair swapped): a different
+    # page wherever a textured face's bilinear weights mix two different texels
+    bad = work.replace("return ivec2(pmod(i, n), 0);", "return ivec2(pmod(i, n), 1);")
     assert bad != work
     (tmp_path / "bad.glsl").write_text(bad)
     out = tmp_path / "r.json"
