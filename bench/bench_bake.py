@@ -210,7 +210,6 @@ class Ceiling:
         self.baker._material_table().use(1)
         prog["u_mats"].value = 1
         if "TEXTURED" in feats:
-            tex = self.baker.textures[mat.texture]
             self.baker._texture(mat.texture).use(0)
             prog["u_tex"].value = 0
         vao.render(moderngl.TRIANGLES)

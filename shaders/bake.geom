@@ -67,8 +67,9 @@ const float TIP_MAX = 4.0;
 
 float cross2(vec2 a, vec2 b) { return a.x * b.y - a.y * b.x; }
 
-// One vertex of the region, carrying the whole face (flat outputs).
-void emit_vertex(vec2 v, vec2 p0, vec2 p1, vec2 p2) {
+// The face's flat outputs (set again before every vertex: outputs are undefined after
+// EmitVertex).
+void emit_face(vec2 p0, vec2 p1, vec2 p2) {
     g_p[0] = p0; g_p[1] = p1; g_p[2] = p2;
     for (int j = 0; j < 3; ++j) {
         g_ep[j] = v_ep[j];
@@ -87,6 +88,11 @@ void emit_vertex(vec2 v, vec2 p0, vec2 p1, vec2 p2) {
 #if defined(TRANSMISSIVE) || defined(EMISSIVE)
     g_m1 = mat1;
 #endif
+}
+
+// One vertex of the region, carrying the whole face (flat outputs).
+void emit_vertex(vec2 v, vec2 p0, vec2 p1, vec2 p2) {
+    emit_face(p0, p1, p2);
     gl_Position = vec4(v / u_page_size * 2.0 - 1.0, 0.0, 1.0);
     EmitVertex();
 }
@@ -97,24 +103,7 @@ void emit_polygon(vec2 poly[8], int n, vec2 p0, vec2 p1, vec2 p2) {
     int lo_i = 1, hi_i = n - 1;
     for (int k = 0; k < n; ++k) {
         int idx = (k == 0) ? 0 : ((k % 2 == 1) ? lo_i++ : hi_i--);
-        g_p[0] = p0; g_p[1] = p1; g_p[2] = p2;
-        for (int j = 0; j < 3; ++j) {
-            g_ep[j] = v_ep[j];
-#ifdef TRANSMISSIVE
-            g_en[j] = v_en[j];
-#endif
-#ifdef TEXTURED
-            g_uv[j] = v_uv[j];
-#endif
-        }
-#ifdef TEXTURED
-        g_uvbase = v_uvbase[0];
-#endif
-        g_face = u_face_base + gl_PrimitiveIDIn;
-        g_m0 = mat0;
-#if defined(TRANSMISSIVE) || defined(EMISSIVE)
-        g_m1 = mat1;
-#endif
+        emit_face(p0, p1, p2);
         gl_Position = vec4(poly[idx] / u_page_size * 2.0 - 1.0, 0.0, 1.0);
         EmitVertex();
     }

@@ -256,19 +256,18 @@ class GLBaker:
     def _texture(self, index: int) -> moderngl.Texture:
         tex = self._tex.get(index)
         if tex is None:
-            px = self.textures[index].pixels
-            h, w = px.shape[:2]
+            t = self.textures[index]
+            h, w = t.pixels.shape[:2]
             # RGBA32F, the alpha unused: llvmpipe fetches a 16-byte texel for less than a
             # 12-byte one (-6 to -7 % of a textured draw's instructions, BENCHMARKS.md
             # section 10), for a third more texture memory
             rgba = np.ones((h, w, 4), np.float32)
-            rgba[:, :, :3] = px
+            rgba[:, :, :3] = t.pixels
             tex = self.ctx.texture((w, h), 4, rgba, dtype="f4")
             tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
             # the sampler's wrap for textureGather's footprint (shaders/texture.glsl's
             # gather_lo): REPEAT as it is, CLAMP_TO_EDGE and MIRRORED_REPEAT clamped (the
             # mirror is applied to the indices in the shader)
-            t = self.textures[index]
             tex.repeat_x, tex.repeat_y = t.wrap_s == REPEAT, t.wrap_t == REPEAT
             self._tex[index] = tex
         return tex
@@ -446,7 +445,6 @@ class GLBaker:
                 hint_tex.use(2)
                 prog["u_owner"].value = 2
             if "TEXTURED" in defs:
-                tex = self.textures[mat.texture]
                 self._texture(mat.texture).use(0)
                 prog["u_tex"].value = 0
             vao.render(moderngl.TRIANGLES)
