@@ -71,6 +71,8 @@ of the neighbouring gutter in, as in any atlas).
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 
 __all__ = [
@@ -179,9 +181,7 @@ def fill_gutter(
         # every channel is pushed and pulled (contiguous sums are ~7x faster than sums
         # of a strided RGB view); only the first ``cv`` are kept, the others are 0
         with np.errstate(invalid="ignore", over="ignore"):  # other data in the others
-            pp = _push_pull(out, ~far, holes, _base_level(rings))
-        pp[:, cv:] = 0.0
-        flat[holes] = pp.view(flat.dtype).reshape(-1) if flat.ndim == 1 else pp
+            _push_pull(out, flat, far, holes, _base_level(rings), cv)
 
     res = out[:, :, 0] if squeeze else out
     return (res, src_chart) if return_chart else res
@@ -221,80 +221,116 @@ def ring_sources(covered: np.ndarray, rings: int) -> tuple[np.ndarray, np.ndarra
     nothing covered is nearer).
 
     Returns ``(targets, sources, far)``: int64 flat indices (row-major, ``y * W +
-    x``) of the ring texels in ring order and of their source texels, and the
-    (H, W) bool mask of the uncovered texels farther than ``rings``.
+    x``) of the ring texels, ring by ring (in no particular order within a ring),
+    and of their source texels, and the (H, W) bool mask of the uncovered texels
+    farther than ``rings``.
     """
     if not 1 <= rings <= 253:
         raise ValueError(f"rings must be in 1..253, got {rings}")
+    covered = np.ascontiguousarray(covered, dtype=bool)
     hh, ww = covered.shape
     wp = ww + 2  # a one-texel frame: neighbours never leave the array
-    level = np.full((hh + 2, wp), _BORDER, np.uint8)
-    inner = level[1:-1, 1:-1]
-    inner[...] = _FAR  # (np.where(covered, 0, _FAR) makes an int64 page first)
-    inner[covered] = 0
+    n = (hh + 2) * wp
+    scratch = _SCRATCH.get
+    level = scratch("level", n, np.uint8).reshape(hh + 2, wp)
+    level[0] = level[-1] = _BORDER
+    level[:, 0] = level[:, -1] = _BORDER
+    # covered 0, uncovered 255 = _FAR (1 - 1 and 0 - 1 in uint8)
+    np.subtract(covered.view(np.uint8), np.uint8(1), out=level[1:-1, 1:-1])
     lev = level.ravel()
-    # ring 1: uncovered texels with a covered 8-neighbour (separable 3x3 dilation, each
-    # direction read from the previous array: no overlapping in-place copies)
-    c = np.zeros((hh + 2, wp), bool)
-    c[1:-1, 1:-1] = covered
-    h = c.copy()
-    h[:, 1:] |= c[:, :-1]
-    h[:, :-1] |= c[:, 1:]
-    dil = h.copy()
-    dil[1:] |= h[:-1]
-    dil[:-1] |= h[1:]
-    dil &= ~c
-    dil[0] = dil[-1] = False  # the frame is never a ring texel
-    dil[:, 0] = dil[:, -1] = False
-    idx = np.int32 if lev.size < 2**31 else np.int64
-    ring = np.flatnonzero(dil.ravel()).astype(idx)
+    # ring 1: uncovered texels with a covered 8-neighbour (separable 3x3 dilation on the
+    # flat framed page: a shift by one texel never carries a covered texel across a row,
+    # the frame columns are not covered; each shift reads the previous array)
+    c = np.equal(lev, 0, out=scratch("c", n, bool))
+    h = scratch("h", n, bool)
+    np.copyto(h, c)
+    np.logical_or(h[1:], c[:-1], out=h[1:])
+    np.logical_or(h[:-1], c[1:], out=h[:-1])
+    dil = c  # c is not needed any more
+    np.copyto(dil, h)
+    np.logical_or(dil[wp:], h[:-wp], out=dil[wp:])
+    np.logical_or(dil[:-wp], h[wp:], out=dil[:-wp])
+    dil &= np.equal(lev, _FAR, out=h)  # uncovered, not the frame
+    idx = np.int32 if n < 2**31 else np.int64
+    ring = np.flatnonzero(dil).astype(idx)
     offs = np.array([dy * wp + dx for dy, dx in _OFFSETS], idx)
-    src_of = np.empty(lev.size, idx)  # written for ring texels only
+    # the level page seen through each neighbour offset: shifted[k][i - m] = lev[i +
+    # offs[k]] for every texel i inside the frame (no (n, 8) neighbour index array)
+    m = wp + 1
+    shifted = [lev[m + o : n - m + o] for o in offs]
+    # per texel: a ring texel's source, a candidate's stamp (only slots written in this
+    # call are read)
+    src_of = scratch("src", n, idx)
     targets, sources = [], []
     for d in range(1, rings + 1):
         if ring.size == 0:
             break
-        # the 8 neighbours of every ring texel at once (n, 8); its source comes from the
-        # first one in _OFFSETS order at level d - 1 (every ring-d texel has one)
-        nb = ring[:, None] + offs
-        lv = np.take(lev, nb)
-        pick = np.take(nb, _first_true8(lv == d - 1) + _row_starts(ring.size, idx))
-        src = pick if d == 1 else np.take(src_of, pick)
+        # the ring at level d first: its texels are not candidates of the next ring
         lev[ring] = d
+        # the levels of every ring texel's 8 neighbours, neighbour by neighbour (8, n)
+        # (mode="clip": in range by construction, and take buffers `out` for "raise")
+        r = ring - m
+        lv = np.empty((8, ring.size), np.uint8)
+        for k in range(8):
+            np.take(shifted[k], r, out=lv[k], mode="clip")
+        # its source comes from the first neighbour in _OFFSETS order at level d - 1
+        # (every ring-d texel has one): bit k of a byte = neighbour k, the lowest one
+        eq = (lv == d - 1).view(np.uint8)
+        bits = eq[7] << 7
+        for k in range(6, -1, -1):
+            bits |= eq[k] << k
+        pick = ring + np.take(offs, np.take(_LOWEST_BIT, bits))
+        src = pick if d == 1 else np.take(src_of, pick)
         targets.append(ring)
         sources.append(src)
         if d < rings:
             src_of[ring] = src
-            cand = nb[lv == _FAR]  # unreached neighbours (the ring itself is at d now)
-            cand = np.sort(cand[np.take(lev, cand) == _FAR])
-            # distinct candidates, in order (a sort and a neighbour compare: ~3x faster than
-            # deduplicating through scatters into a page-sized array)
-            keep = np.empty(cand.size, bool)
-            keep[:1] = True
-            np.not_equal(cand[1:], cand[:-1], out=keep[1:])
-            ring = cand[keep]
-    t = np.concatenate(targets).astype(np.int64) if targets else np.zeros(0, np.int64)
-    s = np.concatenate(sources).astype(np.int64) if sources else np.zeros(0, np.int64)
+            # the next ring: unreached neighbours, each once -- every candidate stamps its
+            # position into its (unreached, so free) slot, the last stamp of a texel wins
+            # and that occurrence is kept (~4x faster than a sort and a compare)
+            unreached = lv == _FAR
+            cand = np.concatenate([ring[unreached[k]] + offs[k] for k in range(8)])
+            pos = np.arange(cand.size, dtype=idx)
+            src_of[cand] = pos
+            ring = cand[np.take(src_of, cand) == pos]
+    far = level[1:-1, 1:-1] == _FAR
+    if not targets:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), far
 
     def unpad(i: np.ndarray) -> np.ndarray:
-        y, x = np.divmod(i, wp)
-        return (y - 1) * ww + (x - 1)
+        # (y - 1) W + (x - 1) with x = i - y (W + 2): i - 2 y - (W + 1); a division by a
+        # scalar (libdivide), not divmod
+        out = i.astype(np.int64)
+        out -= 2 * (i // wp).astype(np.int64)
+        out -= ww + 1
+        return out
 
-    return unpad(t), unpad(s), level[1:-1, 1:-1] == _FAR
-
-
-def _first_true8(eq: np.ndarray) -> np.ndarray:
-    """(n,) index of the first True of each row of an (n, 8) C-contiguous bool array
-    (every row has one): each row read as one little-endian uint64, its lowest set bit
-    isolated (exactly representable in float64) and its exponent taken."""
-    v = eq.view(np.uint64).ravel()
-    low = (v & (~v + np.uint64(1))).astype(np.float64)
-    return (np.frexp(low)[1] - 1) >> 3
+    return unpad(np.concatenate(targets)), unpad(np.concatenate(sources)), far
 
 
-def _row_starts(n: int, dtype) -> np.ndarray:
-    """0, 8, 16, ... (n,): flat index of each row of an (n, 8) array."""
-    return np.arange(0, 8 * n, 8, dtype=dtype)
+class _Scratch(threading.local):
+    """Page-sized work arrays of :func:`ring_sources`, one set per thread, kept from
+    page to page: a fresh 4 MB array costs ~1.3 ms of page faults on the first touch
+    here (a 2048^2 page's fill touches ~30 MB of them).  The arrays live as long as
+    their thread (the pipeline's filler thread lives for one pass); ~7 bytes per
+    texel of the largest page filled.  Nothing returned points into them."""
+
+    def __init__(self) -> None:
+        self.bufs: dict[str, np.ndarray] = {}
+
+    def get(self, key: str, n: int, dtype) -> np.ndarray:
+        dt = np.dtype(dtype)
+        buf = self.bufs.get(key)
+        if buf is None or buf.size < n * dt.itemsize:
+            buf = self.bufs[key] = np.empty(n * dt.itemsize, np.uint8)
+        return buf[: n * dt.itemsize].view(dt)
+
+
+_SCRATCH = _Scratch()
+
+
+#: the lowest set bit of a byte (0 for 0, which is never looked up)
+_LOWEST_BIT = np.array([(v & -v).bit_length() - 1 if v else 0 for v in range(256)], np.uint8)
 
 
 def _base_level(rings: int) -> int:
@@ -304,25 +340,42 @@ def _base_level(rings: int) -> int:
     return max(0, int(rings + 1).bit_length() - 1)
 
 
-def _push_pull(img: np.ndarray, known: np.ndarray, holes: np.ndarray, base: int = 0
-               ) -> np.ndarray:
-    """Values at the flat indices ``holes``: a coverage-weighted 2x2 pyramid from
-    level ``base`` (blocks of ``2^base`` texels) down to 1x1, every level's
-    unknown texels pulled up from the coarser level by bilinear upsampling, and
-    the holes read bilinearly from level ``base``.  ``img`` must be 0 wherever
-    ``known`` is False."""
+#: push-pull computes a band of page rows whole (and copies it where it has holes) when
+#: at least this fraction of it are holes, else hole by hole: the same values either way
+_DENSE_BAND = 0.25
+
+
+def _push_pull(img: np.ndarray, flat: np.ndarray, far: np.ndarray, holes: np.ndarray,
+               base: int, keep: int) -> None:
+    """Fill the flat indices ``holes`` of ``img`` (through ``flat``, its :func:`_texels`
+    view): a coverage-weighted 2x2 pyramid from level ``base`` (blocks of ``2^base``
+    texels) down to 1x1, every level's unknown texels pulled up from the coarser level by
+    bilinear upsampling, and the holes read bilinearly from level ``base``; channels
+    from ``keep`` on are set to 0.  ``img`` must be 0 at the holes; every other texel is
+    known.  ``far``: the (H, W) bool mask of the holes, ``holes`` its flat indices
+    (ascending)."""
     hh, ww, cc = img.shape
     b = 1 << base
     ph, pw = -hh % b, -ww % b
     col = img.astype(np.float32, copy=False)
-    wgt = known.astype(np.float32)
     if ph or pw:
         col = np.pad(col, ((0, ph), (0, pw), (0, 0)))
-        wgt = np.pad(wgt, ((0, ph), (0, pw)))
-    if base:  # block sums, rows first (contiguous reductions)
-        hb, wb = col.shape[0] // b, col.shape[1] // b
-        col = col.reshape(hb, b, -1).sum(axis=1).reshape(hb, wb, b, cc).sum(axis=2)
-        wgt = wgt.reshape(hb, b, -1).sum(axis=1).reshape(hb, wb, b).sum(axis=2)
+    hb, wb = col.shape[0] // b, col.shape[1] // b
+    if base:  # block sums, rows first (contiguous reductions), then a block's columns
+        rs = col.reshape(hb, b, -1).sum(axis=1).reshape(hb, wb, b, cc)
+        if cc == 1:
+            col = rs.sum(axis=2)  # contiguous: NumPy's pairwise sum
+        else:
+            # in order, one column at a time: what .sum(axis=2) adds over a strided axis,
+            # ~2.5x faster
+            col = rs[:, :, 0].copy()
+            for k in range(1, b):
+                col += rs[:, :, k]
+    # the weights: a block's page texels less its holes (the exact counts that float32
+    # sums of a 0/1 mask gave, without the page-sized mask)
+    ny = np.minimum(b, hh - b * np.arange(hb))
+    nx = np.minimum(b, ww - b * np.arange(wb))
+    wgt = (ny[:, None] * nx[None, :] - _block_counts(far, b)).astype(np.float32)
     levels = [(col, wgt)]
     while col.shape[0] > 1 or col.shape[1] > 1:
         col = _sum2x2(col)
@@ -335,21 +388,75 @@ def _push_pull(img: np.ndarray, known: np.ndarray, holes: np.ndarray, base: int 
         with np.errstate(invalid="ignore", divide="ignore"):
             own = col / wgt[:, :, None]
         cur = np.where(wgt[:, :, None] > 0, own, up)
+    cur = np.ascontiguousarray(cur)  # (the upsampling's axis moves leave it strided)
     # the holes: bilinear lookups of level `base` (texel centres aligned, clamped),
     # separable: every column of the page first, then two rows per hole
     (x0, wx0), (x1, wx1) = _taps_scaled(np.arange(ww), b, cur.shape[1])
-    rows = wx0[None, :, None] * cur[:, x0] + wx1[None, :, None] * cur[:, x1]
+    # (np.take: C-ordered, where cur[:, x0] is not; the same products and sum)
+    rows = np.take(cur, x0, axis=1)
+    rows *= wx0[None, :, None]
+    t1 = np.take(cur, x1, axis=1)
+    t1 *= wx1[None, :, None]
+    rows += t1
     (y0, wy0), (y1, wy1) = _taps_scaled(np.arange(hh), b, cur.shape[0])
-    hy, hx = np.divmod(holes, ww)
-    # the two row taps of every hole gathered by flat index (np.take: ~3x faster than a
-    # two-array fancy index), then the same float32 products and sum
     r2 = rows.reshape(-1, cc)
-    v0 = np.take(r2, y0[hy] * ww + hx, axis=0)
-    v1 = np.take(r2, y1[hy] * ww + hx, axis=0)
-    v0 *= wy0[hy, None]
-    v1 *= wy1[hy, None]
-    v0 += v1
-    return v0.astype(np.float32, copy=False)
+    # block row by block row (at least 16 page rows): a band mostly of holes is computed
+    # whole and copied where it has holes, a band of few holes hole by hole -- the same
+    # float32 products and sum either way; each step's arrays stay in the cache
+    band = max(b, 16)
+    edges = np.searchsorted(holes, np.arange(0, hh + band, band) * ww)
+    for k, y in enumerate(range(0, hh, band)):
+        lo, hi = edges[k], edges[k + 1]
+        if lo == hi:
+            continue
+        ye = min(hh, y + band)
+        sl = slice(y * ww, ye * ww)
+        if hi - lo >= _DENSE_BAND * (ye - y) * ww:
+            v0 = rows[y0[y:ye]]
+            v1 = rows[y1[y:ye]]
+            v0 *= wy0[y:ye, None, None]
+            v1 *= wy1[y:ye, None, None]
+            v0 += v1
+            v0[:, :, keep:] = 0.0
+            dst = flat[sl]
+            where = far[y:ye].reshape(-1)
+            if flat.ndim == 1:
+                np.copyto(dst, v0.view(flat.dtype).reshape(-1), where=where)
+            else:
+                np.copyto(dst, v0.reshape(-1, cc), where=where[:, None])
+            continue
+        # the two row taps of every hole gathered by flat index (np.take: ~3x faster than
+        # a two-array fancy index)
+        h = holes[lo:hi]
+        hy = h // ww  # a division by a scalar (libdivide), not divmod
+        hx = h - hy * ww
+        v0 = np.take(r2, y0[hy] * ww + hx, axis=0)
+        v1 = np.take(r2, y1[hy] * ww + hx, axis=0)
+        v0 *= wy0[hy, None]
+        v1 *= wy1[hy, None]
+        v0 += v1
+        v0[:, keep:] = 0.0
+        flat[h] = v0.view(flat.dtype).reshape(-1) if flat.ndim == 1 else v0
+
+
+def _block_counts(mask: np.ndarray, b: int) -> np.ndarray:
+    """(ceil(H / b), ceil(W / b)) int64: the True texels of an (H, W) bool mask in each
+    aligned block of b x b texels."""
+    hh, ww = mask.shape
+    if b == 1:
+        return mask.astype(np.int64)
+    if 8 <= b <= 128 and b % 8 == 0 and hh % b == 0 and ww % b == 0 and mask.flags.c_contiguous:
+        # a block row's b bytes (0 or 1) as b / 8 words: their sum has bytes <= b / 8, the
+        # multiply adds a word's 8 bytes into its top byte (<= b, no carry out)
+        w = mask.view(np.uint64).reshape(hh, ww // b, b // 8)
+        v = w[:, :, 0].copy()
+        for k in range(1, b // 8):
+            v += w[:, :, k]
+        v *= np.uint64(0x0101010101010101)
+        v >>= np.uint64(56)
+        return v.reshape(hh // b, b, ww // b).sum(axis=1).astype(np.int64)
+    m = np.pad(mask, ((0, -hh % b), (0, -ww % b))).view(np.uint8)
+    return m.reshape(m.shape[0] // b, b, m.shape[1] // b, b).sum(axis=(1, 3), dtype=np.int64)
 
 
 def _taps_scaled(j: np.ndarray, b: int, n_in: int):

@@ -330,17 +330,88 @@ def test_fill_any_memory_order_same_bytes():
         assert out.tobytes() == want.tobytes()
 
 
-def test_first_true8_is_argmax_of_each_row():
-    """ring_sources' first-neighbour pick (a row of 8 bools read as one uint64) is the
-    index of each row's first True, every position and pattern."""
-    from gpubake.post import _first_true8
+def _ring_oracle(covered: np.ndarray, rings: int) -> dict:
+    """The ring rule, texel by texel in plain Python: ring d's texels are the unreached
+    8-neighbours of ring d - 1 (ring 0 = covered); each takes the source of its first
+    neighbour one ring nearer in the order N, S, W, E, then the diagonals (a covered texel
+    is its own source)."""
+    order = ((-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1))
+    hh, ww = covered.shape
+    level = {(y, x): 0 for y, x in zip(*np.nonzero(covered))}
+    src = {t: t for t in level}
+    ring = list(level)
+    for d in range(1, rings + 1):
+        nxt = {(y + dy, x + dx) for y, x in ring for dy, dx in order
+               if 0 <= y + dy < hh and 0 <= x + dx < ww and (y + dy, x + dx) not in level}
+        for y, x in nxt:
+            level[(y, x)] = d
+        for y, x in nxt:
+            first = next((y + dy, x + dx) for dy, dx in order
+                         if level.get((y + dy, x + dx), -1) == d - 1)
+            src[(y, x)] = src[first]
+        ring = list(nxt)
+    return {y * ww + x: s[0] * ww + s[1] for (y, x), s in src.items() if level[(y, x)] > 0}
 
-    rng = np.random.default_rng(3)
-    eq = rng.uniform(size=(5000, 8)) < rng.uniform(0.05, 0.9, (5000, 1))
-    eq[np.arange(5000), rng.integers(0, 8, 5000)] = True  # at least one per row
-    eq[:8] = np.eye(8, dtype=bool)[::-1]  # a single True at each position
-    eq[8] = True
-    np.testing.assert_array_equal(_first_true8(eq), np.argmax(eq, axis=1))
+
+@pytest.mark.parametrize("seed", range(8))
+def test_ring_sources_follow_the_neighbour_order(seed):
+    """Not just any source at the right distance: the one the ring rule picks (the
+    fill's bytes depend on it), against a texel-by-texel oracle."""
+    rng = np.random.default_rng(100 + seed)
+    hh, ww = int(rng.integers(1, 60)), int(rng.integers(1, 60))
+    covered = rng.random((hh, ww)) < [0.003, 0.02, 0.1, 0.4, 0.8, 0.01, 0.05, 0.2][seed]
+    covered[rng.integers(hh), rng.integers(ww)] = True
+    rings = int(rng.integers(1, 18))
+    t, s, _ = ring_sources(covered, rings)
+    assert dict(zip(t.tolist(), s.tolist())) == _ring_oracle(covered, rings)
+
+
+def test_push_pull_bands_whole_or_hole_by_hole_same_bytes(monkeypatch):
+    """A band of page rows computed whole and copied where it has holes gives the bytes of
+    the hole-by-hole lookups (pages with empty regions, strips and scattered charts)."""
+    from gpubake import post
+
+    rng = np.random.default_rng(11)
+    for shape, rings in (((256, 192), 16), ((100, 77), 7), ((64, 512), 3), ((160, 96), 40)):
+        covered = np.zeros(shape, bool)
+        for _ in range(8):
+            y, x = rng.integers(0, shape[0]), rng.integers(0, shape[1] // 2)
+            covered[y : y + int(rng.integers(1, 30)), x : x + int(rng.integers(1, 30))] = True
+        img = rng.random(shape + (4,)).astype(np.float32)
+        want = fill_gutter(img, covered, rings=rings)
+        for frac in (0.0, 2.0):  # every band whole / every band hole by hole
+            monkeypatch.setattr(post, "_DENSE_BAND", frac)
+            assert fill_gutter(img, covered, rings=rings).tobytes() == want.tobytes()
+        monkeypatch.undo()
+
+
+def test_lowest_bit_table_is_the_first_set_neighbour():
+    """ring_sources' first-neighbour pick (bit k of a byte = neighbour k) is the index of
+    the lowest set bit, for every byte but 0 (a ring texel always has a neighbour one
+    level nearer)."""
+    from gpubake.post import _LOWEST_BIT
+
+    for v in range(1, 256):
+        bits = [(v >> k) & 1 for k in range(8)]
+        assert _LOWEST_BIT[v] == bits.index(1), v
+
+
+@pytest.mark.parametrize("b", [1, 2, 4, 8, 16, 32, 64, 128, 256])
+def test_block_counts_match_a_loop(b):
+    """Push-pull's weights come from the holes counted per aligned b x b block: the
+    uint64 byte-sum path (b a multiple of 8 dividing both sides) and the padded one agree
+    with a plain loop, partial blocks at the right and bottom included."""
+    from gpubake.post import _block_counts
+
+    rng = np.random.default_rng(b)
+    for shape in ((256, 512), (37, 50), (512, 256), (8, 8)):
+        mask = rng.random(shape) < rng.uniform(0.05, 0.95)
+        hb, wb = -(-shape[0] // b), -(-shape[1] // b)
+        want = np.array([[mask[i * b:(i + 1) * b, j * b:(j + 1) * b].sum() for j in range(wb)]
+                         for i in range(hb)])
+        np.testing.assert_array_equal(_block_counts(mask, b), want)
+    np.testing.assert_array_equal(_block_counts(np.ones((256, 256), bool), min(b, 128)),
+                                  min(b, 128) ** 2)  # a full block: no carry out of a byte
 
 
 # -- downsample_box -------------------------------------------------------------
