@@ -37,6 +37,10 @@ Timed, in the same run, ``--repeat`` times each (median):
 * Blender: building the scene (factory settings, mesh, attributes, images, materials),
   the bake call (``bpy.ops.object.bake``, margin included), reading the pixels back.
   ``import bpy`` and the child's start are reported once.
+  gpubake runs ``--repeat`` times before Blender's child and ``--repeat`` times after it
+  (its row: the median of all; printed apart: the medians before and after and Cycles'
+  ratio to each, the machine's drift between the two minutes; and whether the two
+  brackets' pages are byte-identical).
   Load + layout (shared: Blender bakes gpubake's layout) are reported separately.
 
 Error, as ``bench_error.py``: ``--points`` area-weighted random points (seed 0) on the
@@ -400,7 +404,9 @@ def run(scene_path: Path, python: str, points: int = 200_000, repeat: int = 3,
     t_layout = time.perf_counter() - t
     margin = int(layout.padding)
 
-    gl_filled, gl_cov, gl_runs, rend = gpubake_pages(scene, layout, repeat)
+    # gpubake before and after the Blender runs: this machine's speed drifts within
+    # minutes, the two brackets show by how much (the row: the median of all the runs)
+    gl_filled, gl_cov, gl_before, rend = gpubake_pages(scene, layout, repeat)
 
     tmp = tempfile.TemporaryDirectory(prefix="gpubake-peer-") if keep is None else None
     work = Path(tmp.name) if tmp else keep
@@ -422,11 +428,15 @@ def run(scene_path: Path, python: str, points: int = 200_000, repeat: int = 3,
                        check=True, stdout=sys.stderr)
         t_child = time.perf_counter() - t
         bres = json.loads((work / "result.json").read_text())
+        gl_again, _, gl_after, _ = gpubake_pages(scene, layout, repeat)
+        same_bytes = all(a.tobytes() == b.tobytes() for a, b in zip(gl_filled, gl_again))
+        del gl_again
+        gl_runs = gl_before + gl_after
 
         face, bary = sample_points(scene, layout, points, seed)
         Lx = exact_luminance(scene, layout, face, bary)
         rows = [{"name": "gpubake (GLBaker, llvmpipe, RGBA32F, conservative) + gutter fill",
-                 "baker": "gpubake", "samples": None, "margin": margin, "runs": repeat,
+                 "baker": "gpubake", "samples": None, "margin": margin, "runs": len(gl_runs),
                  "init": median([r["init"] for r in gl_runs]),
                  "bake": median([r["bake"] for r in gl_runs]),
                  "fill": median([r["fill"] for r in gl_runs]),
@@ -467,7 +477,22 @@ def run(scene_path: Path, python: str, points: int = 200_000, repeat: int = 3,
                         "import_bpy_s": bres["import_bpy"], "load_inputs_s": bres["load_inputs"],
                         "child_wall_s": bres["child_wall"], "child_run_s": t_child,
                         "threads": threads, "margin_type": margin_type},
-            "rows": rows, "coverage": coverage}
+            "rows": rows, "coverage": coverage,
+            "bracket": bracket(gl_before, gl_after, rows, same_bytes)}
+
+
+def bracket(before: list[dict], after: list[dict], rows: list[dict], same_bytes: bool
+            ) -> dict:
+    """gpubake's bake call (median) in the runs before and after Blender's, and Cycles'
+    first (1-sample, margin = padding) bake call over each: the spread is the machine's
+    drift between the two minutes."""
+    from bench_bake import median
+
+    b = median([r["bake+fill"] for r in before])
+    a = median([r["bake+fill"] for r in after])
+    cyc = next((r["bake_call"] for r in rows if r["baker"] == "blender"), float("nan"))
+    return {"before": b, "after": a, "ratio_before": cyc / b, "ratio_after": cyc / a,
+            "same_bytes": bool(same_bytes)}
 
 
 def tables(res: dict) -> str:
@@ -494,8 +519,14 @@ def tables(res: dict) -> str:
          "total s (setup + bake + fill / read back)", "bake call / gpubake",
          "total / gpubake", "covered texels", "rel. err mean", "rel. err p99",
          "rel. err max"], rows,
-        f"**gpubake vs Blender Cycles, same layout, same pages (median of "
-        f"{res['repeat']} runs where runs > 1)**")
+        f"**gpubake vs Blender Cycles, same layout, same pages (median of the runs where "
+        f"runs > 1; gpubake: {res['repeat']} before and {res['repeat']} after Blender's)**")
+    br = res.get("bracket")
+    if br:
+        out += (f"\n\ngpubake's bake call before / after Blender's runs: {br['before']:.3f} / "
+                f"{br['after']:.3f} s; Cycles' first row over each: {br['ratio_before']:.2f}x / "
+                f"{br['ratio_after']:.2f}x (the machine's drift); the pages of the two "
+                f"brackets byte-identical: {'yes' if br['same_bytes'] else 'NO'}.")
     c = res.get("coverage") or {}
     if c:
         out += "\n" + fmt_table(

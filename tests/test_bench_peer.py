@@ -117,3 +117,16 @@ def test_page_coverage_and_errors():
     assert e["rel_max"] == 0.0 and e["nonfinite"] == 0
     c = bench_peer.compare_coverage([cov], [np.ones((4, 4), bool)], [rgba], [rgba])
     assert c["gl_only"] == 0 and c["blender_only"] == 12 and c["both_rel_max"] == 0.0
+
+
+def test_bracket_ratios_before_and_after():
+    """The drift report: gpubake's medians before and after Blender's runs, and the
+    first Cycles row's bake call over each."""
+    before = [{"bake+fill": v} for v in (0.5, 0.6, 0.4)]
+    after = [{"bake+fill": v} for v in (0.8, 0.7, 0.9)]
+    rows = [{"baker": "gpubake", "bake_call": 0.6},
+            {"baker": "blender", "bake_call": 3.0}, {"baker": "blender", "bake_call": 9.0}]
+    b = bench_peer.bracket(before, after, rows, True)
+    assert (b["before"], b["after"]) == (0.5, 0.8)
+    assert b["ratio_before"] == pytest.approx(6.0) and b["ratio_after"] == pytest.approx(3.75)
+    assert b["same_bytes"] is True
