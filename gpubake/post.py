@@ -71,8 +71,6 @@ of the neighbouring gutter in, as in any atlas).
 
 from __future__ import annotations
 
-import threading
-
 import numpy as np
 
 __all__ = [
@@ -231,8 +229,7 @@ def ring_sources(covered: np.ndarray, rings: int) -> tuple[np.ndarray, np.ndarra
     hh, ww = covered.shape
     wp = ww + 2  # a one-texel frame: neighbours never leave the array
     n = (hh + 2) * wp
-    scratch = _SCRATCH.get
-    level = scratch("level", n, np.uint8).reshape(hh + 2, wp)
+    level = np.empty((hh + 2, wp), np.uint8)
     level[0] = level[-1] = _BORDER
     level[:, 0] = level[:, -1] = _BORDER
     # covered 0, uncovered 255 = _FAR (1 - 1 and 0 - 1 in uint8)
@@ -241,9 +238,8 @@ def ring_sources(covered: np.ndarray, rings: int) -> tuple[np.ndarray, np.ndarra
     # ring 1: uncovered texels with a covered 8-neighbour (separable 3x3 dilation on the
     # flat framed page: a shift by one texel never carries a covered texel across a row,
     # the frame columns are not covered; each shift reads the previous array)
-    c = np.equal(lev, 0, out=scratch("c", n, bool))
-    h = scratch("h", n, bool)
-    np.copyto(h, c)
+    c = lev == 0
+    h = c.copy()
     np.logical_or(h[1:], c[:-1], out=h[1:])
     np.logical_or(h[:-1], c[1:], out=h[:-1])
     dil = c  # c is not needed any more
@@ -260,7 +256,7 @@ def ring_sources(covered: np.ndarray, rings: int) -> tuple[np.ndarray, np.ndarra
     shifted = [lev[m + o : n - m + o] for o in offs]
     # per texel: a ring texel's source, a candidate's stamp (only slots written in this
     # call are read)
-    src_of = scratch("src", n, idx)
+    src_of = np.empty(n, idx)
     targets, sources = [], []
     for d in range(1, rings + 1):
         if ring.size == 0:
@@ -306,27 +302,6 @@ def ring_sources(covered: np.ndarray, rings: int) -> tuple[np.ndarray, np.ndarra
         return out
 
     return unpad(np.concatenate(targets)), unpad(np.concatenate(sources)), far
-
-
-class _Scratch(threading.local):
-    """Page-sized work arrays of :func:`ring_sources`, one set per thread, kept from
-    page to page: a fresh 4 MB array costs ~1.3 ms of page faults on the first touch
-    here (a 2048^2 page's fill touches ~30 MB of them).  The arrays live as long as
-    their thread (the pipeline's filler thread lives for one pass); ~7 bytes per
-    texel of the largest page filled.  Nothing returned points into them."""
-
-    def __init__(self) -> None:
-        self.bufs: dict[str, np.ndarray] = {}
-
-    def get(self, key: str, n: int, dtype) -> np.ndarray:
-        dt = np.dtype(dtype)
-        buf = self.bufs.get(key)
-        if buf is None or buf.size < n * dt.itemsize:
-            buf = self.bufs[key] = np.empty(n * dt.itemsize, np.uint8)
-        return buf[: n * dt.itemsize].view(dt)
-
-
-_SCRATCH = _Scratch()
 
 
 #: the lowest set bit of a byte (0 for 0, which is never looked up)
