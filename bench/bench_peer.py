@@ -37,10 +37,12 @@ Timed, in the same run, ``--repeat`` times each (median):
 * Blender: building the scene (factory settings, mesh, attributes, images, materials),
   the bake call (``bpy.ops.object.bake``, margin included), reading the pixels back.
   ``import bpy`` and the child's start are reported once.
-  gpubake runs ``--repeat`` times before Blender's child and ``--repeat`` times after it
-  (its row: the median of all; printed apart: the medians before and after and Cycles'
-  ratio to each, the machine's drift between the two minutes; and whether the two
-  brackets' pages are byte-identical).
+  gpubake runs ``--repeat`` times before Blender's child, once right before each timed
+  run of the child's first configuration (the child waits for it: the two side by side,
+  round by round, in the same minute of the machine) and ``--repeat`` times after the
+  child (its row: the median of all; printed apart: each round's ratio and their median,
+  the medians before and after and Cycles' ratio to each -- the machine's drift -- and
+  whether the before and after pages are byte-identical).
   Load + layout (shared: Blender bakes gpubake's layout) are reported separately.
 
 Error, as ``bench_error.py``: ``--points`` area-weighted random points (seed 0) on the
@@ -69,6 +71,9 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 
 SKIP_LINE = "skipped: bpy not installed"
+#: the child's line before each timed run of its first configuration; it then waits for a
+#: line on stdin (the parent times one gpubake bake call meanwhile: the two side by side)
+PAIR_LINE = "gpubake-peer: pair"
 # glTF / GL wrap modes -> Blender image texture extension
 GL_REPEAT, GL_CLAMP_TO_EDGE, GL_MIRRORED_REPEAT = 10497, 33071, 33648
 EXTENSION = {GL_REPEAT: "REPEAT", GL_CLAMP_TO_EDGE: "EXTEND", GL_MIRRORED_REPEAT: "MIRROR"}
@@ -266,9 +271,12 @@ def child_main(work: Path) -> int:
         d = {k: z[k] for k in z.files}
     t_load = time.perf_counter() - t
     results = []
-    for cfg in job["configs"]:
+    for ci, cfg in enumerate(job["configs"]):
         runs = []
         for k in range(cfg["repeat"]):
+            if ci == 0 and job.get("paired"):
+                print(f"{PAIR_LINE} {k}", flush=True)
+                sys.stdin.readline()  # the parent's gpubake run is done
             t = time.perf_counter()
             ob, pages = _child_build(bpy, d, job["threads"], job["margin_type"])
             sc = bpy.context.scene
@@ -421,17 +429,16 @@ def run(scene_path: Path, python: str, points: int = 200_000, repeat: int = 3,
                         "repeat": 1})
         threads = os.cpu_count() or 1
         (work / "job.json").write_text(json.dumps({"configs": configs, "threads": threads,
-                                                   "margin_type": margin_type}))
+                                                   "margin_type": margin_type,
+                                                   "paired": True}))
         t = time.perf_counter()
-        # Blender's own messages ("Info: Baking map saved ...") go to stderr with ours
-        subprocess.run([python, str(Path(__file__).resolve()), "--child", str(work)],
-                       check=True, stdout=sys.stderr)
+        gl_paired = run_child(python, work, lambda: gpubake_pages(scene, layout, 1)[2][0])
         t_child = time.perf_counter() - t
         bres = json.loads((work / "result.json").read_text())
         gl_again, _, gl_after, _ = gpubake_pages(scene, layout, repeat)
         same_bytes = all(a.tobytes() == b.tobytes() for a, b in zip(gl_filled, gl_again))
         del gl_again
-        gl_runs = gl_before + gl_after
+        gl_runs = gl_before + gl_paired + gl_after
 
         face, bary = sample_points(scene, layout, points, seed)
         Lx = exact_luminance(scene, layout, face, bary)
@@ -478,7 +485,43 @@ def run(scene_path: Path, python: str, points: int = 200_000, repeat: int = 3,
                         "child_wall_s": bres["child_wall"], "child_run_s": t_child,
                         "threads": threads, "margin_type": margin_type},
             "rows": rows, "coverage": coverage,
-            "bracket": bracket(gl_before, gl_after, rows, same_bytes)}
+            "bracket": bracket(gl_before, gl_after, rows, same_bytes),
+            "pairs": pairs(gl_paired, bres["configs"][0]["runs"])}
+
+
+def run_child(python: str, work: Path, gpubake_run) -> list[dict]:
+    """Blender's child on ``work``; before each timed run of its first configuration it
+    waits while ``gpubake_run()`` (one gpubake bake call) runs here. Returns those
+    runs. The child's other output (Blender's "Info: Baking map saved ...") goes to
+    stderr."""
+    proc = subprocess.Popen([python, str(Path(__file__).resolve()), "--child", str(work)],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    paired = []
+    try:
+        for line in proc.stdout:
+            if line.startswith(PAIR_LINE):
+                paired.append(gpubake_run())
+                proc.stdin.write("go\n")
+                proc.stdin.flush()
+            else:
+                sys.stderr.write(line)
+    finally:
+        proc.stdin.close()
+        rc = proc.wait()
+    if rc:
+        raise subprocess.CalledProcessError(rc, proc.args)
+    return paired
+
+
+def pairs(gl_paired: list[dict], blender_runs: list[dict]) -> dict:
+    """Each Cycles run of the first configuration over the gpubake bake call timed right
+    before it (the same minute of the machine), and their median."""
+    from bench_bake import median
+
+    r = [b["bake"] / g["bake+fill"] for g, b in zip(gl_paired, blender_runs)]
+    return {"gpubake": [g["bake+fill"] for g in gl_paired],
+            "cycles": [b["bake"] for b in blender_runs[: len(r)]], "ratios": r,
+            "median": median(r)}
 
 
 def bracket(before: list[dict], after: list[dict], rows: list[dict], same_bytes: bool
@@ -521,6 +564,12 @@ def tables(res: dict) -> str:
          "rel. err max"], rows,
         f"**gpubake vs Blender Cycles, same layout, same pages (median of the runs where "
         f"runs > 1; gpubake: {res['repeat']} before and {res['repeat']} after Blender's)**")
+    pr = res.get("pairs")
+    if pr and pr["ratios"]:
+        out += ("\n\nSide by side (gpubake's bake call, then Cycles' first row, round by "
+                "round): " + ", ".join(f"{g:.3f} / {c:.3f} s = {r:.2f}x" for g, c, r in
+                                      zip(pr["gpubake"], pr["cycles"], pr["ratios"]))
+                + f"; **median {pr['median']:.2f}x**.")
     br = res.get("bracket")
     if br:
         out += (f"\n\ngpubake's bake call before / after Blender's runs: {br['before']:.3f} / "

@@ -130,3 +130,43 @@ def test_bracket_ratios_before_and_after():
     assert (b["before"], b["after"]) == (0.5, 0.8)
     assert b["ratio_before"] == pytest.approx(6.0) and b["ratio_after"] == pytest.approx(3.75)
     assert b["same_bytes"] is True
+
+
+def test_pairs_round_by_round():
+    gl = [{"bake+fill": v} for v in (0.5, 0.4, 0.8)]
+    cyc = [{"bake": v} for v in (3.0, 2.0, 4.0)]
+    p = bench_peer.pairs(gl, cyc)
+    assert p["ratios"] == pytest.approx([6.0, 5.0, 5.0]) and p["median"] == pytest.approx(5.0)
+    assert p["gpubake"] == [0.5, 0.4, 0.8] and p["cycles"] == [3.0, 2.0, 4.0]
+
+
+def test_run_child_pairs_each_round(tmp_path, monkeypatch):
+    """The parent's side of the pairing protocol, against a stand-in child that asks for
+    three rounds and prints other lines between them; a failing child is an error."""
+    import subprocess
+
+    script = tmp_path / "child.py"
+    script.write_text(
+        "import sys\n"
+        "for k in range(3):\n"
+        f"    print('{bench_peer.PAIR_LINE}', k, flush=True)\n"
+        "    assert sys.stdin.readline() == 'go\\n'\n"
+        "    print('Info: Baking map saved', flush=True)\n"
+        "sys.exit(int(sys.argv[1]))\n")
+    real_popen = subprocess.Popen
+    code = {"rc": "0"}
+    # run_child starts `PYTHON bench_peer.py --child WORK`: the stand-in instead
+    monkeypatch.setattr(subprocess, "Popen", lambda args, **kw: real_popen(
+        [sys.executable, str(script), code["rc"]], **kw))
+    calls = []
+
+    def one_run():
+        calls.append(len(calls))
+        return {"bake+fill": 0.1 * len(calls)}
+
+    got = bench_peer.run_child(sys.executable, tmp_path, one_run)
+    assert calls == [0, 1, 2]
+    assert [g["bake+fill"] for g in got] == pytest.approx([0.1, 0.2, 0.3])
+    code["rc"] = "3"
+    with pytest.raises(subprocess.CalledProcessError):
+        bench_peer.run_child(sys.executable, tmp_path, one_run)
