@@ -387,12 +387,8 @@ def _push_pull(img: np.ndarray, flat: np.ndarray, far: np.ndarray, holes: np.nda
         ye = min(hh, y + band)
         sl = slice(y * ww, ye * ww)
         if hi - lo >= _DENSE_BAND * (ye - y) * ww:
-            v0 = rows[y0[y:ye]]
-            v1 = rows[y1[y:ye]]
-            v0 *= wy0[y:ye, None, None]
-            v1 *= wy1[y:ye, None, None]
-            v0 += v1
-            v0[:, :, keep:] = 0.0
+            v0 = _blend(rows[y0[y:ye]], wy0[y:ye, None, None], rows[y1[y:ye]],
+                        wy1[y:ye, None, None], keep)
             dst = flat[sl]
             where = far[y:ye].reshape(-1)
             if flat.ndim == 1:
@@ -405,13 +401,20 @@ def _push_pull(img: np.ndarray, flat: np.ndarray, far: np.ndarray, holes: np.nda
         h = holes[lo:hi]
         hy = h // ww  # a division by a scalar (libdivide), not divmod
         hx = h - hy * ww
-        v0 = np.take(r2, y0[hy] * ww + hx, axis=0)
-        v1 = np.take(r2, y1[hy] * ww + hx, axis=0)
-        v0 *= wy0[hy, None]
-        v1 *= wy1[hy, None]
-        v0 += v1
-        v0[:, keep:] = 0.0
+        v0 = _blend(np.take(r2, y0[hy] * ww + hx, axis=0), wy0[hy, None],
+                    np.take(r2, y1[hy] * ww + hx, axis=0), wy1[hy, None], keep)
         flat[h] = v0.view(flat.dtype).reshape(-1) if flat.ndim == 1 else v0
+
+
+def _blend(v0: np.ndarray, w0: np.ndarray, v1: np.ndarray, w1: np.ndarray, keep: int
+           ) -> np.ndarray:
+    """``v0 w0 + v1 w1`` in float32, in place in ``v0`` (fresh arrays of texels, the
+    channel last), channels from ``keep`` on set to 0."""
+    v0 *= w0
+    v1 *= w1
+    v0 += v1
+    v0[..., keep:] = 0.0
+    return v0
 
 
 def _block_counts(mask: np.ndarray, b: int) -> np.ndarray:
