@@ -15,7 +15,7 @@ flat in vec3 g_en[3];
 #ifdef TEXTURED
 flat in dvec2 g_uv[3];
 flat in ivec2 g_uvbase;
-uniform sampler2D u_tex;  // wrap modes: texture.glsl (WRAP_S / WRAP_T)
+uniform sampler2D u_tex;  // wrap modes: texture.glsl (WRAP_S / WRAP_T or u_wrap)
 #endif
 flat in int g_face;
 flat in vec4 g_m0;  // the material row, read per vertex as bake.geom reads it per face

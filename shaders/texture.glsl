@@ -11,14 +11,17 @@
 // (i + 1) follows from the first, as the footprint's second texel (BENCHMARKS.md,
 // section 10).
 
-// The wrap modes (GL enums for s and t), compile-time constants: gpubake.gl.bake compiles
-// one variant per pair of modes (WRAP_S, WRAP_T), so that only that mode's arithmetic is
-// compiled -- llvmpipe would run every branch of gather_lo for every fragment (three
-// modes, two of them with a modulo, on each axis).
-#if !defined(WRAP_S) || !defined(WRAP_T)
-#error "texture.glsl needs WRAP_S and WRAP_T (the texture's GL wrap enums)"
-#endif
+// The wrap modes (GL enums for s and t): compile-time constants when the draw's texture
+// is known (WRAP_S and WRAP_T defined: gpubake.gl.bake compiles one variant per pair of
+// modes), so that only that mode's arithmetic is compiled -- llvmpipe runs every branch
+// of gather_lo for every fragment otherwise (three modes, two of them with a modulo, on
+// each axis); else the uniform u_wrap.
+#if defined(WRAP_S) && defined(WRAP_T)
 const ivec2 TEX_WRAP = ivec2(WRAP_S, WRAP_T);
+#else
+uniform ivec2 u_wrap;
+#define TEX_WRAP u_wrap
+#endif
 
 // i mod n in [0, n). For |i| < 2^22 the float quotient i * fl(1/n) is within
 // 2^-23 |i / n| < 0.5 / n of i / n, closer than the distance 1 / n between quotients

@@ -86,7 +86,6 @@ def test_wrap_pairs_match_python(ctx, gl_session, far, mode):
                       and (mode is None or c[2] == mode)], np.int32)
     defs = {"FAR_TEXCOORDS": True} if far else {}
     defs["MODE"] = "c.z" if mode is None else mode
-    defs["WRAP_S"] = defs["WRAP_T"] = REPEAT  # texture.glsl's (its sample_bilinear unused)
     width = 1024
     rows = -(-len(cases) // width)
     data = np.zeros((rows * width, 3), np.int32)
