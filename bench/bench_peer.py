@@ -33,7 +33,9 @@ Timed, in the same run, ``--repeat`` times each (median):
   ``GLBaker.reserve`` (the page render targets allocated and the textures uploaded: the
   counterpart of Blender's bake images and textures in its scene build), the page bake
   (``GLBaker.bake_page`` on every page: upload, draw, read back RGBA32F) and the gutter
-  fill (``post.fill_gutter``, the counterpart of Blender's margin);
+  fill (``post.fill_gutter``, the counterpart of Blender's margin), page p's fill on a
+  second thread beside page p + 1's draw, as the pipeline's colour pass fills beside its
+  draws (``--fill serial``: after each draw, on one thread; the bake call is then the sum);
 * Blender: building the scene (factory settings, mesh, attributes, images, materials),
   the bake call (``bpy.ops.object.bake``, margin included), reading the pixels back.
   ``import bpy`` and the child's start are reported once.
@@ -312,47 +314,69 @@ def child_main(work: Path) -> int:
 
 
 # ---------------------------------------------------------------- parent
-def gpubake_pages(scene, layout, repeat: int) -> tuple[list, list, list[dict], str]:
+def gpubake_pages(scene, layout, repeat: int, fill: str = "pipelined", gl=None
+                  ) -> tuple[list, list, list[dict], str]:
     """GLBaker on every page + gutter fill, ``repeat`` times. Returns (filled pages,
-    covered masks, per-run timings, renderer) of the last run."""
+    covered masks, per-run timings, renderer) of the last run.
+
+    fill: "pipelined" -- page p's gutter filled on a second thread while page p + 1 is
+    drawn, as the pipeline's colour pass fills beside its draws (``_pass_write``); the
+    bake call is then the loop's wall time; "serial" -- each page filled after its draw
+    on this thread (the bake call is the sum). gl: the GLSession (default: the process's
+    shared one)."""
+    from concurrent.futures import ThreadPoolExecutor
+
     from gpubake import post
     from gpubake.gl.session import shared_session
     from gpubake.layout import page_inputs
     from gpubake.pagestore import page_rgba
     from gpubake.pipeline import BakeOptions, make_baker
 
-    runs = []
-    for _ in range(repeat):
+    if fill not in ("pipelined", "serial"):
+        raise ValueError(f"fill must be 'pipelined' or 'serial', got {fill!r}")
+
+    def fill_page(page):
+        # as pipeline._pass_write fills a page: the page store's RGBA array (GLBaker's
+        # read-back buffer, owner bits in alpha) in place, RGB pushed-pulled (charts
+        # never mix: no chart map)
         t = time.perf_counter()
-        # the process's shared session: context and programs made on the first run only
-        bake_page, rend = make_baker(scene, BakeOptions(), gl=shared_session())
-        # setup, as Blender's scene build (its bake images, its textures): the page
-        # render targets allocated and the textures uploaded before the first page
-        bake_page.__self__.reserve(layout.page_sizes)
-        t_init = time.perf_counter() - t
-        t_bake = t_fill = 0.0
-        filled, covered = [], []
-        for p in range(layout.page_count):
+        cov = page.owner >= 0
+        arr = page_rgba(page)
+        post.fill_gutter(arr, cov, inplace=True, channels=3)
+        return arr[:, :, :3], cov, time.perf_counter() - t
+
+    runs = []
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="peer-fill") as filler:
+        for _ in range(repeat):
             t = time.perf_counter()
-            inp = page_inputs(scene, layout, p)
-            faces, sl = inp.faces, slice(inp.first, None)
-            size = tuple(int(v) for v in layout.page_sizes[p])
-            page = bake_page(p, size, faces, sl.start)
-            t_bake += time.perf_counter() - t
-            t = time.perf_counter()
-            cov = page.owner >= 0
-            # as pipeline._pass_write fills a page: the page store's RGBA array (GLBaker's
-            # read-back buffer, owner bits in alpha) in place, RGB pushed-pulled (charts
-            # never mix: no chart map)
-            arr = page_rgba(page)
-            post.fill_gutter(arr, cov, inplace=True, channels=3)
-            filled.append(arr[:, :, :3])
-            covered.append(cov)
-            t_fill += time.perf_counter() - t
-        runs.append({"init": t_init, "bake": t_bake, "fill": t_fill,
-                     "bake+fill": t_bake + t_fill, "total": t_init + t_bake + t_fill})
-        print(f"  gpubake: init {t_init:.2f} s, bake {t_bake:.2f} s, fill {t_fill:.2f} s",
-              file=sys.stderr, flush=True)
+            # one session for all runs: context and programs made on the first run only
+            bake_page, rend = make_baker(scene, BakeOptions(),
+                                         gl=shared_session() if gl is None else gl)
+            # setup, as Blender's scene build (its bake images, its textures): the page
+            # render targets allocated and the textures uploaded before the first page
+            bake_page.__self__.reserve(layout.page_sizes)
+            t_init = time.perf_counter() - t
+            t_bake = 0.0
+            done = []
+            t_call = time.perf_counter()
+            for p in range(layout.page_count):
+                t = time.perf_counter()
+                inp = page_inputs(scene, layout, p)
+                size = tuple(int(v) for v in layout.page_sizes[p])
+                page = bake_page(p, size, inp.faces, inp.first)
+                t_bake += time.perf_counter() - t
+                done.append(filler.submit(fill_page, page) if fill == "pipelined"
+                            else fill_page(page))
+            if fill == "pipelined":
+                done = [f.result() for f in done]
+            t_call = time.perf_counter() - t_call
+            filled = [d[0] for d in done]
+            covered = [d[1] for d in done]
+            t_fill = sum(d[2] for d in done)
+            runs.append({"init": t_init, "bake": t_bake, "fill": t_fill,
+                         "bake+fill": t_call, "total": t_init + t_call})
+            print(f"  gpubake: init {t_init:.2f} s, bake {t_bake:.2f} s, fill {t_fill:.2f} s,"
+                  f" bake call {t_call:.2f} s ({fill})", file=sys.stderr, flush=True)
     return filled, covered, runs, rend
 
 
@@ -396,7 +420,7 @@ def compare_coverage(gl_cov: list, bl_cov: list, gl_pages: list, bl_pages: list)
 
 def run(scene_path: Path, python: str, points: int = 200_000, repeat: int = 3,
         samples: tuple[int, ...] = (1, 4, 16), seed: int = 0, keep: Path | None = None,
-        margin_type: str = "EXTEND") -> dict:
+        margin_type: str = "EXTEND", fill: str = "pipelined") -> dict:
     from bench_bake import machine, median, renderer
     from bench_error import exact_luminance, sample_points
 
@@ -414,7 +438,7 @@ def run(scene_path: Path, python: str, points: int = 200_000, repeat: int = 3,
 
     # gpubake before and after the Blender runs: this machine's speed drifts within
     # minutes, the two brackets show by how much (the row: the median of all the runs)
-    gl_filled, gl_cov, gl_before, rend = gpubake_pages(scene, layout, repeat)
+    gl_filled, gl_cov, gl_before, rend = gpubake_pages(scene, layout, repeat, fill)
 
     tmp = tempfile.TemporaryDirectory(prefix="gpubake-peer-") if keep is None else None
     work = Path(tmp.name) if tmp else keep
@@ -432,17 +456,18 @@ def run(scene_path: Path, python: str, points: int = 200_000, repeat: int = 3,
                                                    "margin_type": margin_type,
                                                    "paired": True}))
         t = time.perf_counter()
-        gl_paired = run_child(python, work, lambda: gpubake_pages(scene, layout, 1)[2][0])
+        gl_paired = run_child(python, work, lambda: gpubake_pages(scene, layout, 1, fill)[2][0])
         t_child = time.perf_counter() - t
         bres = json.loads((work / "result.json").read_text())
-        gl_again, _, gl_after, _ = gpubake_pages(scene, layout, repeat)
+        gl_again, _, gl_after, _ = gpubake_pages(scene, layout, repeat, fill)
         same_bytes = all(a.tobytes() == b.tobytes() for a, b in zip(gl_filled, gl_again))
         del gl_again
         gl_runs = gl_before + gl_paired + gl_after
 
         face, bary = sample_points(scene, layout, points, seed)
         Lx = exact_luminance(scene, layout, face, bary)
-        rows = [{"name": "gpubake (GLBaker, llvmpipe, RGBA32F, conservative) + gutter fill",
+        rows = [{"name": "gpubake (GLBaker, llvmpipe, RGBA32F, conservative) + gutter fill"
+                         + (" beside the next draw" if fill == "pipelined" else ", serial"),
                  "baker": "gpubake", "samples": None, "margin": margin, "runs": len(gl_runs),
                  "init": median([r["init"] for r in gl_runs]),
                  "bake": median([r["bake"] for r in gl_runs]),
@@ -478,6 +503,7 @@ def run(scene_path: Path, python: str, points: int = 200_000, repeat: int = 3,
             tmp.cleanup()
     return {"machine": {**machine(), "renderer": rend if rend else renderer()},
             "scene": str(scene_path), "points": points, "seed": seed, "repeat": repeat,
+            "fill": fill,
             "layout": {**summary, "padding": margin, "load_s": t_load, "layout_s": t_layout,
                        "export_s": t_export},
             "blender": {"version": bres["blender"], "python": python,
@@ -616,6 +642,9 @@ def main(argv=None) -> int:
     ap.add_argument("--margin-type", default="EXTEND", choices=["EXTEND", "ADJACENT_FACES"])
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--keep", type=Path, help="keep the exchange files in this folder")
+    ap.add_argument("--fill", default="pipelined", choices=["pipelined", "serial"],
+                    help="gpubake's gutter fill of page p beside the draw of page p + 1 "
+                    "(as the pipeline's colour pass) or after each draw")
     add_json_args(ap)
     a = ap.parse_args(argv)
     if print_saved(a, tables):
@@ -630,7 +659,7 @@ def main(argv=None) -> int:
 
     print(f"LP_NUM_THREADS={set_lp_threads()}; Blender {version} via {python}", flush=True)
     res = run(a.scene, python, a.points, a.repeat, tuple(a.samples), a.seed, a.keep,
-              a.margin_type)
+              a.margin_type, a.fill)
     emit(res, tables, a.json)
     return 0
 

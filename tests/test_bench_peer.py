@@ -170,3 +170,28 @@ def test_run_child_pairs_each_round(tmp_path, monkeypatch):
     code["rc"] = "3"
     with pytest.raises(subprocess.CalledProcessError):
         bench_peer.run_child(sys.executable, tmp_path, one_run)
+
+
+@pytest.mark.gl
+def test_pipelined_fill_gives_the_serial_pages(gl_session, room_path):
+    """The fill of page p on a second thread beside page p + 1's draw: the same filled
+    pages and coverage as filling each page after its draw (each page its own buffer)."""
+    from gpubake.exchange.gltf import load_gltf
+    from gpubake.layout import LayoutOptions, make_charts, pack_charts
+
+    scene = load_gltf(room_path)
+    lopts = LayoutOptions()
+    layout = pack_charts(scene, make_charts(scene, lopts), lopts)
+    assert layout.page_count >= 2  # otherwise nothing overlaps
+    fp, cp, rp, _ = bench_peer.gpubake_pages(scene, layout, 1, "pipelined", gl=gl_session)
+    fs, cs, rs, _ = bench_peer.gpubake_pages(scene, layout, 1, "serial", gl=gl_session)
+    assert len(fp) == len(fs) == layout.page_count
+    for a, b, ca, cb in zip(fp, fs, cp, cs):
+        np.testing.assert_array_equal(ca, cb)
+        assert a.tobytes() == b.tobytes()
+        assert ca.any() and not ca.all()  # a gutter was filled
+    assert len({id(a.base) for a in fp}) == len(fp)
+    for r in rp + rs:
+        assert set(r) == {"init", "bake", "fill", "bake+fill", "total"}
+    with pytest.raises(ValueError, match="pipelined"):
+        bench_peer.gpubake_pages(scene, layout, 1, "threads", gl=gl_session)
