@@ -40,8 +40,17 @@ from typing import Any, Protocol, TextIO
 from . import __version__
 from .errors import GpubakeError, OptionError
 from .exchange.preflight import preflight
-from .options import OUTPUT_OPTIONS, BakeOptions, build_options
-from .outdir import check_target, read_complete_report, sha256_file, sweep, write_json_atomic
+from .options import OUTPUT_OPTIONS, BakeOptions, build_options, input_paths
+from .outdir import (
+    check_target,
+    contains,
+    input_locations,
+    read_complete_report,
+    resolve_target,
+    sha256_file,
+    sweep,
+    write_json_atomic,
+)
 from .stages import ProgressFn
 
 SCENE_SUFFIXES = (".glb", ".gltf")
@@ -116,6 +125,9 @@ def load_jobs(jobs: str | os.PathLike, out_root: str | os.PathLike | None) -> li
                 item = {"scene": item}
             if not isinstance(item, dict) or not isinstance(item.get("scene"), str):
                 raise OptionError(f"{jobs}: entry {i}: needs a \"scene\" path")
+            if item.get("output") is not None and not isinstance(item["output"], str):
+                raise OptionError(f"{jobs}: entry {i}: \"output\" must be a folder path (a "
+                                  f"string), got {type(item['output']).__name__}")
             opts = item.get("options") or {}
             if not isinstance(opts, dict):
                 raise OptionError(f"{jobs}: entry {i}: \"options\" must be an object")
@@ -165,13 +177,64 @@ def load_jobs(jobs: str | os.PathLike, out_root: str | os.PathLike | None) -> li
 
 
 def _unique(entries: list[BatchEntry], jobs: Path) -> list[BatchEntry]:
-    seen: dict[Path, Path] = {}
+    """The entries, refused (exit 2) when two write the same folder, one's output folder
+    lies inside another's (each bake replaces its folder as a whole), or an output folder
+    would contain a scene of the batch."""
+    seen: dict[Path, BatchEntry] = {}
     for e in entries:
-        key = e.output.resolve()
+        key = resolve_target(e.output)
         if key in seen:
-            raise OptionError(f"{jobs}: {seen[key]} and {e.scene} both write {e.output}")
-        seen[key] = e.scene
+            raise OptionError(f"{jobs}: {seen[key].scene} and {e.scene} both write {e.output}")
+        seen[key] = e
+
+    def enclosing(path: Path) -> BatchEntry | None:
+        for folder in (path, *path.parents):
+            if folder in seen:
+                return seen[folder]
+        return None
+
+    for key, e in seen.items():
+        outer = enclosing(key.parent)
+        if outer is not None:
+            raise OptionError(f"{jobs}: the output {e.output} of {e.scene} lies inside the "
+                              f"output {outer.output} of {outer.scene}, which its bake replaces "
+                              "as a whole; give every scene a folder of its own")
+    for e in entries:
+        for loc in input_locations(e.scene):
+            outer = enclosing(loc)
+            if outer is not None:
+                raise OptionError(f"{jobs}: the output {outer.output} of {outer.scene} would "
+                                  f"contain the scene {e.scene}; choose output folders that "
+                                  "hold no input")
     return entries
+
+
+def _is_batch_report(path: Path) -> bool:
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError, UnicodeDecodeError):
+        return False
+    return (isinstance(doc, dict) and "gpubake_version" in doc
+            and isinstance(doc.get("scenes"), list) and "executor" in doc)
+
+
+def check_report_path(path: str | os.PathLike, entries: list[BatchEntry]) -> Path:
+    """Refuse (exit 2) a batch report path that would replace a file gpubake did not
+    write -- anything but a previous batch report (the manifest, a scene, a user's
+    file) -- or that lies inside an output folder; returns it absolute."""
+    p = Path(os.path.abspath(os.fspath(path)))
+    hint = "name another file with --report"
+    if p.is_symlink() or (p.exists() and not p.is_file()):
+        raise OptionError(f"batch report {path}: is not a plain file; {hint}")
+    if p.exists() and not _is_batch_report(p):
+        raise OptionError(f"batch report {path}: the file exists and is not a gpubake batch "
+                          f"report; refusing to replace it ({hint}, or remove it)")
+    for e in entries:
+        out = resolve_target(e.output)
+        if any(contains(out, loc) for loc in input_locations(p)):
+            raise OptionError(f"batch report {path}: lies inside the output {e.output} of "
+                              f"{e.scene}, which its bake replaces; {hint}")
+    return p
 
 
 # ---------------------------------------------------------------- progress display
@@ -272,9 +335,12 @@ def plan(entries: list[BatchEntry], base_opts: BakeOptions, force: bool,
             item["input_hash"], item["input_files"] = key, files
             item["extra_report"] = batch_extra_report(item)
             base = Path(e.scene).parent.resolve()
+            # the scene's files (as the input hash names them), the table, viewer assets
+            item["protect"] = [*(str(base / f["file"]) for f in files
+                                 if not f["file"].startswith("false_color:")),
+                               *input_paths(opts)]
             check_target(e.output, overwrite=overwrite, flag="output",
-                         protect=[base / f["file"] for f in files
-                                  if not f["file"].startswith("false_color:")])
+                         protect=item["protect"])
             prev = None if force else read_complete_report(e.output)
             item["skip"] = bool(prev and prev.get("input_hash") == key)
             if item["skip"]:
@@ -345,7 +411,7 @@ def run_batch(entries: list[BatchEntry], base_opts: BakeOptions, *, force: bool 
     """Bake every entry with ``executor`` (default: :class:`LocalExecutor`) and write
     ``report_path`` (batch.json) after every scene."""
     executor = executor or LocalExecutor()
-    report_path = Path(report_path)
+    report_path = check_report_path(report_path, entries)
     t0 = time.time()
     items = plan(entries, base_opts, force, overwrite)
     display = BatchDisplay(len(items), stream, quiet)
@@ -394,5 +460,6 @@ def _result_row(item: dict, result: dict) -> dict:
                 timings_s={"total": result.get("wall_s", 0.0)})
 
 
-__all__ = ["BatchEntry", "Executor", "LocalExecutor", "input_hash", "load_jobs",
+__all__ = ["BatchEntry", "Executor", "LocalExecutor", "check_report_path", "input_hash",
+           "load_jobs",
            "plan", "run_batch", "summary_table"]

@@ -315,7 +315,8 @@ def _write_output(item: dict, result: dict, overwrite: bool) -> None:
     """Write a worker's files into the item's output folder (checked, staged, swapped)."""
     from .outdir import check_target, json_bytes, staged
 
-    outdir = check_target(item["output"], overwrite=overwrite, flag="output")
+    outdir = check_target(item["output"], overwrite=overwrite, flag="output",
+                          protect=item.get("protect", ()))
     with staged(outdir) as stage:
         for rel, data in result["files"].items():
             target = stage / _safe_rel(rel)

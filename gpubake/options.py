@@ -593,6 +593,18 @@ def _assemble(base: BakeOptions, flat: dict[str, Any], style: str) -> BakeOption
         _STYLE.reset(token)
 
 
+def input_paths(opts: BakeOptions) -> list[str]:
+    """The files and folders besides the scene that a bake with ``opts`` reads: the
+    false-colour table, the viewer-assets folder. An output folder must never contain
+    one of them (:func:`gpubake.outdir.check_target`'s ``protect``)."""
+    out = []
+    if opts.false_color not in (None, GENERATED):
+        out.append(opts.false_color)
+    if opts.viewer_assets is not None:
+        out.append(opts.viewer_assets)
+    return out
+
+
 def false_color_table(opts: BakeOptions):
     """The false-colour table of the options (loaded or generated), or None."""
     from . import falsecolor
@@ -613,4 +625,4 @@ def false_color_table(opts: BakeOptions):
 
 
 __all__ = ["BakeOptions", "GENERATED", "OUTPUT_OPTIONS", "RUNTIME", "SPECS", "Spec",
-           "build_options", "false_color_table"]
+           "build_options", "false_color_table", "input_paths"]

@@ -39,8 +39,9 @@ from typing import IO, Any
 from .errors import OptionError, OutputWriteError
 
 REPORT = "report.json"
-# files a gpubake output may hold besides those its report lists
-_OWN_EXTRA = ("report.json", "legend.png", "index.html")
+#: the false-colour legend a bake writes beside the atlases (listed by the report as
+#: ``atlases.legend``; reports of earlier versions name it only through their options)
+LEGEND = "legend.png"
 
 
 # ---------------------------------------------------------------- errors
@@ -196,6 +197,9 @@ def report_files(report: dict) -> list[str]:
     at = report.get("atlases") or {}
     names = [*(at.get("files") or []), *(at.get("hdr_files") or []),
              *(report.get("outputs") or [])]
+    opts = report.get("options")
+    if at.get("legend") or (isinstance(opts, dict) and opts.get("false_color")):
+        names.append(at.get("legend") or LEGEND)
     return list(dict.fromkeys(str(n) for n in names))
 
 
@@ -221,14 +225,23 @@ def foreign_entries(outdir: Path) -> list[str]:
     report = read_report(outdir)
     if report is None:
         return names
-    own = set(report_files(report)) | set(_OWN_EXTRA)
+    own = set(report_files(report)) | {REPORT}
     return [n for n in names if n not in own or not (outdir / n).is_file()
             or (outdir / n).is_symlink()]
 
 
 # ---------------------------------------------------------------- checking a target
-def _contains(folder: Path, path: Path) -> bool:
+def contains(folder: Path, path: Path) -> bool:
+    """Whether ``path`` is ``folder`` or inside it (both absolute, as given)."""
     return path == folder or folder in path.parents
+
+
+def input_locations(f: str | os.PathLike) -> set[Path]:
+    """Where an input lives as far as replacing a folder is concerned: the path as given
+    (a symbolic link in the output folder is removed with it), with its folders'
+    links followed, and its target."""
+    ab = Path(os.path.abspath(os.fspath(f)))
+    return {ab, Path(os.path.realpath(ab.parent)) / ab.name, Path(os.path.realpath(ab))}
 
 
 def resolve_target(outdir: str | os.PathLike) -> Path:
@@ -254,16 +267,15 @@ def check_target(outdir: str | os.PathLike, *, overwrite: bool = False,
     if target.parent == target:
         raise OptionError(f"{flag} {shown}: refusing to replace the root folder")
     cwd = Path.cwd().resolve()
-    if _contains(target, cwd):
+    if contains(target, cwd):
         raise OptionError(f"{flag} {shown}: refusing to replace the current folder or one "
                           "above it; choose a new folder, e.g. -o out")
     home = Path.home().resolve() if os.environ.get("HOME") else None
-    if home is not None and _contains(target, home):
+    if home is not None and contains(target, home):
         raise OptionError(f"{flag} {shown}: refusing to replace your home folder or one "
                           "above it")
     for f in protect:
-        fp = Path(os.path.realpath(os.fspath(f)))
-        if _contains(target, fp):
+        if any(contains(target, fp) for fp in input_locations(f)):
             raise OptionError(f"{flag} {shown}: the output folder would contain {f}, an input "
                               "of this bake; choose a folder that holds no input files "
                               "(--overwrite does not change this)")
@@ -366,8 +378,8 @@ def staged(outdir: str | os.PathLike) -> Iterator[Path]:
         raise
 
 
-__all__ = ["REPORT", "WRITE_ERRNOS", "atomic_file", "atomic_path", "check_target", "commit_dir",
-           "foreign_entries",
+__all__ = ["LEGEND", "REPORT", "WRITE_ERRNOS", "atomic_file", "atomic_path", "check_target",
+           "commit_dir", "contains", "foreign_entries", "input_locations",
            "json_bytes", "read_complete_report", "read_report", "report_files",
            "resolve_target", "stage_dir", "staged", "sweep", "write_bytes_atomic",
            "write_error", "write_json_atomic", "writing"]

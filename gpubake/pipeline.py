@@ -28,8 +28,8 @@ from .exchange.images import EXR_WHITE_LUMINANCE, exr_luminance_header, write_im
 from .exchange.upaxis import turn_scene
 from .falsecolor import illuminance_scene
 from .layout import make_charts, pack_charts, page_inputs
-from .options import GENERATED, BakeOptions, false_color_table
-from .outdir import check_target, json_bytes, staged
+from .options import BakeOptions, false_color_table, input_paths
+from .outdir import LEGEND, check_target, json_bytes, staged
 from .pagestore import Budget, PageStore
 from .stages import BakedPage, ExportMesh, Layout, PageBaker, ProgressFn, Scene
 from .summary import scene_summary
@@ -169,11 +169,12 @@ def bake(scene_path: str | os.PathLike | Scene, outdir: str | os.PathLike,
     progress = progress or Progress(opts.quiet)
     timings: dict[str, float] = {}
     t_all = time.perf_counter()
-    table_file = [opts.false_color] if opts.false_color not in (None, GENERATED) else []
+    # the false-colour table and the viewer-assets folder: inputs like the scene's files
+    other_inputs = input_paths(opts)
     given = scene_path if isinstance(scene_path, Scene) else None
     inputs = list(given.source_files) if given is not None else [scene_path]
     # refused before any work; once loaded, the files the scene references are known too
-    target = check_target(outdir, overwrite=overwrite, protect=[*inputs, *table_file])
+    target = check_target(outdir, overwrite=overwrite, protect=[*inputs, *other_inputs])
 
     t = time.perf_counter()
     table = false_color_table(opts)  # a bad table fails before any work too
@@ -187,7 +188,7 @@ def bake(scene_path: str | os.PathLike | Scene, outdir: str | os.PathLike,
     if opts.fc_quantity == "illuminance":  # false colours of E: neutral materials
         scene = illuminance_scene(scene)
     if given is None:
-        check_target(target, overwrite=overwrite, protect=[*scene.source_files, *table_file])
+        check_target(target, overwrite=overwrite, protect=[*scene.source_files, *other_inputs])
     timings["load"] = time.perf_counter() - t
     progress("load", 1, 1)
     stem = "scene" if scene.in_memory else Path(scene.path).stem
@@ -289,6 +290,8 @@ def _bake_into(scene, charts, layout, stage, stem, opts, progress, timings, page
     kept["misses"] = {k: getattr(st.redraw, "misses", 0) for k, st in stores.items()}
     report = _report(scene, final, renderer, opts, page_cover, files, hdr_files, kept,
                      colourer, mini, exported, timings, check)
+    if table is not None:
+        report["atlases"]["legend"] = LEGEND
     report["layout"].update(capped_charts=charts.capped, split_charts=charts.split,
                             split=charts.split_info or {},
                             texture_alignment=texture_alignment(scene, final))
@@ -343,7 +346,7 @@ def _pass_write(layout, store: PageStore, colourer, stage: Path, opts: BakeOptio
     if table is not None:
         from .falsecolor import write_legend
 
-        write_legend(stage / "legend.png", table)
+        write_legend(stage / LEGEND, table)
     npages = layout.page_count
     t_fill: list[float] = []
     t_wait = 0.0  # this thread's waits for the filler

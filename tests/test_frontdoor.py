@@ -271,6 +271,124 @@ def test_previous_output_plus_user_file_is_refused(tmp_path, tiny):
     assert leftovers(tmp_path) == []
 
 
+def test_symlinked_input_inside_the_output_is_refused_even_with_overwrite(tmp_path, tiny):
+    """The scene given as a link inside -o: replacing the folder would delete the link."""
+    out = tmp_path / "out"
+    out.mkdir()
+    link = out / "tiny.gltf"
+    link.symlink_to(tiny)
+    r = cli("bake", link, "-o", out, "--overwrite", *REF)
+    assert r.returncode == 2, r.stderr
+    assert "input" in r.stderr, r.stderr
+    clean(r.stderr)
+    assert link.is_symlink() and sorted(os.listdir(out)) == ["tiny.gltf"]
+    assert leftovers(tmp_path) == []
+
+
+def test_viewer_assets_folder_is_an_input(tmp_path, tiny):
+    """--viewer-assets names a folder the bake reads: never replaced, even with
+    --overwrite (as the scene's folder)."""
+    site = tmp_path / "web" / "site"
+    (site / "node_modules" / "x_ite").mkdir(parents=True)
+    (site / "package.json").write_text("{}")
+    before = snapshot(site)
+    for where in (site, site.parent):
+        r = cli("bake", tiny, "-o", where, "--format", "vrml,html", "--viewer-assets", site,
+                "--overwrite", *REF, cwd=tiny.parent)
+        assert r.returncode == 2, r.stderr
+        assert "input" in r.stderr, r.stderr
+        clean(r.stderr)
+    assert snapshot(site) == before
+
+
+@pytest.mark.parametrize("name", ["index.html", "legend.png"])
+def test_page_and_legend_names_are_a_users_files_unless_the_report_lists_them(
+        tmp_path, tiny, name):
+    out = tmp_path / "out"
+    r = cli("bake", tiny, "-o", out, *REF)
+    assert r.returncode == 0, r.stderr
+    (out / name).write_text("mine\n")
+    before = snapshot(out)
+    r = cli("bake", tiny, "-o", out, *REF)
+    assert r.returncode == 2, r.stderr
+    assert name in r.stderr and "--overwrite" in r.stderr, r.stderr
+    clean(r.stderr)
+    assert snapshot(out) == before
+
+
+def test_false_colour_output_with_its_legend_is_rebaked(tmp_path, tiny, table):
+    """The legend is listed by the report (and recognised in reports that only name the
+    table in their options): a second bake needs no --overwrite."""
+    out = tmp_path / "out"
+    for _ in range(2):
+        r = cli("bake", tiny, "-o", out, "--false-color", table, *REF)
+        assert r.returncode == 0, r.stderr
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["atlases"]["legend"] == "legend.png" and (out / "legend.png").is_file()
+    del rep["atlases"]["legend"]  # as an earlier version wrote it
+    (out / "report.json").write_text(json.dumps(rep))
+    r = cli("bake", tiny, "-o", out, "--false-color", table, *REF)
+    assert r.returncode == 0, r.stderr
+
+
+def _manifest(tmp_path, rows) -> Path:
+    m = tmp_path / "jobs.json"
+    m.write_text(json.dumps(rows))
+    return m
+
+
+@pytest.mark.parametrize("where", ["scene", "manifest", "user-file", "default-user-file"])
+def test_batch_report_never_replaces_a_users_file(tmp_path, where):
+    scene = tiny_scene(tmp_path / "s.glb")
+    manifest = _manifest(tmp_path, [{"scene": "s.glb", "output": "o"}])
+    notes = tmp_path / "notes.json"
+    notes.write_text('{"mine": 1}\n')
+    report = {"scene": scene, "manifest": manifest, "user-file": notes,
+              "default-user-file": tmp_path / "batch.json"}[where]
+    if where == "default-user-file":
+        report.write_text("my own batch.json\n")
+    before = snapshot(tmp_path)
+    extra = [] if where == "default-user-file" else ["--report", report]
+    r = cli("batch", manifest, *extra, *REF)
+    assert r.returncode == 2, r.stderr
+    assert str(report.name) in r.stderr and "batch report" in r.stderr, r.stderr
+    clean(r.stderr)
+    assert snapshot(tmp_path) == before  # nothing baked, nothing replaced
+
+
+def test_batch_report_replaces_its_previous_report_only(tmp_path):
+    tiny_scene(tmp_path / "s.glb")
+    manifest = _manifest(tmp_path, [{"scene": "s.glb", "output": "o"}])
+    rep = tmp_path / "reports" / "run.json"
+    rep.parent.mkdir()
+    for _ in range(2):
+        r = cli("batch", manifest, "--report", rep, *REF)
+        assert r.returncode == 0, r.stderr
+    assert [s["status"] for s in json.loads(rep.read_text())["scenes"]] == ["skipped"]
+    r = cli("batch", manifest, "--report", tmp_path / "o" / "batch.json", *REF)
+    assert r.returncode == 2 and "inside the output" in r.stderr, r.stderr
+    clean(r.stderr)
+
+
+@pytest.mark.parametrize("rows, message", [
+    ([{"scene": "a.glb", "output": "o"}, {"scene": "b.glb", "output": "o/inner"}],
+     "lies inside the output"),
+    ([{"scene": "a.glb", "output": "o"}, {"scene": "o/b.glb", "output": "p"}],
+     "would contain the scene"),
+    ([{"scene": "a.glb", "output": 5}], "entry 0: \"output\" must be a folder path"),
+], ids=["nested", "scene-inside", "not-a-path"])
+def test_batch_manifest_outputs_that_would_lose_files_are_refused(tmp_path, rows, message):
+    for name in ("a.glb", "b.glb", "o/b.glb"):
+        tiny_scene(tmp_path / name)
+    manifest = _manifest(tmp_path, rows)
+    before = snapshot(tmp_path)
+    r = cli("batch", manifest, "--overwrite", "--force", *REF)
+    assert r.returncode == 2, r.stderr
+    assert message in r.stderr, r.stderr
+    clean(r.stderr)
+    assert snapshot(tmp_path) == before
+
+
 # ================================================================ 5: no space left
 def _enospc(path) -> OSError:
     return OSError(errno.ENOSPC, "No space left on device", os.fspath(path))

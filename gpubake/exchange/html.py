@@ -42,13 +42,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import OptionError
-from ..outdir import write_bytes_atomic
+from ..outdir import LEGEND, write_bytes_atomic
 
 X_ITE_VERSION = "15.0.1"
 THREE_VERSION = "0.187.0"
 CDN = "https://cdn.jsdelivr.net/npm"
 PAGE = "index.html"
-LEGEND = "legend.png"
 
 # scene files the page can show, in the order it prefers them (X3D XML first: X_ITE needs
 # no extra component for the Interchange profile), and the viewer of each
