@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import json
+import math
 import multiprocessing
 import os
 import shutil
@@ -183,14 +184,26 @@ def _scene_task(payload: dict) -> dict:
 def connect(address: str):
     """A ``distributed.Client`` for ``address`` (clear errors when Dask is missing/down;
     $GPUBAKE_DASK_TIMEOUT seconds to connect, default 30)."""
+    if not isinstance(address, str) or not address.strip():
+        raise OptionError("--dask needs the scheduler's address, e.g. tcp://scheduler:8786")
+    raw = os.environ.get("GPUBAKE_DASK_TIMEOUT", "30")
+    try:
+        timeout = float(raw)
+    except ValueError:
+        timeout = math.nan
+    if not (math.isfinite(timeout) and timeout > 0):
+        raise OptionError(f"GPUBAKE_DASK_TIMEOUT={raw!r}: expected the seconds to wait for the "
+                          "scheduler (a number > 0)")
     try:
         from distributed import Client
     except ImportError:
         raise OptionError("--dask needs the 'distributed' package: "
                           "pip install 'gpubake[dask]'") from None
-    timeout = float(os.environ.get("GPUBAKE_DASK_TIMEOUT", "30"))
     try:
         return Client(address, timeout=timeout)
+    except ValueError as exc:  # the address itself (no port, an unknown protocol)
+        raise OptionError(f"--dask {address}: not a scheduler address ({exc}); e.g. "
+                          "tcp://scheduler:8786") from None
     except (OSError, TimeoutError) as exc:
         raise OptionError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
 

@@ -486,6 +486,10 @@ def _check_rules(o: BakeOptions, given: set[str], style: str = "name") -> None:
         if o.exposure is not None and o.tonemap != "exposure":
             raise OptionError(f"{lab('exposure')} applies to {lab('tonemap')} exposure, not "
                               f"{o.tonemap}")
+        if o.exposure is not None and set_("ldmax"):
+            raise OptionError(f"{lab('ldmax')} sets the automatic exposure (Ward's scale for "
+                              f"a display of that luminance); it does not apply with a manual "
+                              f"{lab('exposure')}")
     for name, v in o.tonemap_params.items():
         _check_value(SPEC[name], v, lab(name))
     if set_("gzip") and "vrml" not in o.formats:

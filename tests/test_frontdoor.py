@@ -619,6 +619,25 @@ def test_batch_dask_unreachable(tmp_path, tiny):
     clean(r.stderr)
 
 
+@pytest.mark.parametrize("address, env, shown", [
+    ("garbage", {}, "--dask garbage: not a scheduler address"),
+    ("tcp://127.0.0.1", {}, "not a scheduler address"),
+    ("", {}, "--dask needs the scheduler's address"),
+    ("tcp://127.0.0.1:1", {"GPUBAKE_DASK_TIMEOUT": "abc"}, "GPUBAKE_DASK_TIMEOUT='abc'"),
+], ids=["no-port-no-scheme", "no-port", "empty", "bad-timeout"])
+@pytest.mark.parametrize("command", ["batch", "bake"])
+def test_bad_dask_address_is_an_option_error(tmp_path, tiny, command, address, env, shown):
+    if "not a scheduler" in shown:
+        pytest.importorskip("distributed")
+    target = tiny.parent if command == "batch" else tiny
+    r = cli(command, target, "-o", tmp_path / "root", "--dask", address, *REF, env=env,
+            timeout=120)
+    assert r.returncode == 2, r.stderr
+    assert shown in r.stderr and "internal error" not in r.stderr, r.stderr
+    clean(r.stderr)
+    assert not (tmp_path / "root").exists()
+
+
 @pytest.mark.parametrize("command", ["batch", "bake"])
 def test_dask_extra_missing(tmp_path, tiny, capsys, monkeypatch, command):
     monkeypatch.setitem(sys.modules, "distributed", None)
@@ -656,6 +675,9 @@ BAD = [
     ("key-with-drago", ["--key", "0.2", "--tonemap", "drago"],
      {"key": 0.2, "tonemap": "drago"}, ["key"]),
     ("bias-with-reinhard", ["--bias", "0.8"], {"bias": 0.8}, ["bias"]),
+    ("ldmax-with-manual-exposure", ["--tonemap", "exposure", "--exposure", "0.02", "--ldmax",
+                                    "5"], {"tonemap": "exposure", "exposure": 0.02, "ldmax": 5},
+     ["ldmax", "exposure"]),
     ("exposure-with-reinhard", ["--exposure", "2"], {"exposure": 2}, ["exposure"]),
     ("tonemap-with-fc-max", ["--tonemap", "drago", "--fc-max", "100"],
      {"tonemap": "drago", "fc_max": 100}, ["tonemap"]),

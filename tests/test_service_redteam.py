@@ -571,6 +571,36 @@ def test_reference_backend_only_when_allowed(tmp_path):
         job_options(allowed, {"format": "vrml,html", "viewer_assets": "/etc"})
 
 
+def test_operator_context_settings_are_checked_at_start_not_per_job(tmp_path):
+    """--gl / --device / --port are the operator's: a bad combination stops the service
+    at start (exit 2), and a job asking for the reference backend is not refused for
+    the operator's context settings."""
+    import argparse
+
+    from gpubake.cli.main import build_parser
+    from gpubake.errors import OptionError
+    from gpubake.service.config import ServiceConfig, job_options
+
+    def args(*extra):
+        a = build_parser().parse_args(["serve", "--insecure-local", "--data-dir",
+                                       str(tmp_path / "d"), *extra])
+        assert isinstance(a, argparse.Namespace)
+        return a
+
+    for extra, shown in ((["--gl", "osmesa", "--device", "0"], "--device"),
+                         (["--device", "-3"], "--device"), (["--port", "99999"], "--port"),
+                         (["--port", "0"], "--port")):
+        with pytest.raises(OptionError, match=shown):
+            ServiceConfig.from_args(args(*extra))
+    cfg = ServiceConfig.from_args(args("--gl", "egl", "--device", "0", "--allow-reference"))
+    ref = job_options(cfg, {"backend": "reference"})
+    assert ref.backend == "reference"
+    gl = job_options(cfg, {})
+    assert (gl.gl_backend, gl.device) == ("egl", 0)
+    with pytest.raises(OptionError, match="gl"):
+        job_options(cfg, {"gl": "osmesa"})  # still not a job's option
+
+
 def test_reference_backend_refused_over_http(tmp_path, gl_ctx):
     srv = Server(tmp_path / "data", None, "--max-upload-mb", "1", workers=1)
     api = srv.start()

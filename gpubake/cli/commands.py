@@ -54,7 +54,7 @@ def _bake(scene, a: argparse.Namespace) -> int:
     from ..pipeline import bake
 
     opts = bake_options(a)
-    if getattr(a, "dask", None):
+    if getattr(a, "dask", None) is not None:  # "" too: connect names what is missing
         from ..distributed import bake_distributed
 
         report = bake_distributed(scene, a.output, opts, a.dask, overwrite=a.overwrite)
@@ -338,7 +338,7 @@ def cmd_batch(a: argparse.Namespace) -> int:
         report = Path(a.output) / "batch.json"
     else:
         report = jobs.parent / "batch.json"
-    if a.dask:
+    if a.dask is not None:
         from ..distributed import DaskSceneExecutor
 
         executor = DaskSceneExecutor(a.dask)

@@ -809,7 +809,8 @@ def serve(cfg: ServiceConfig, host: str = "127.0.0.1", port: int = 8000,
     signal.signal(signal.SIGTERM, stopped)
     try:
         server.run()
-        if not server.started:  # as uvicorn.run: a start-up that never got to serve
-            raise SystemExit(3)
+        if not server.started:  # a start-up that never got to serve (uvicorn logged why)
+            raise OptionError(f"--host {host} --port {port}: the service could not listen "
+                              "there (the port in use, or not allowed); choose another port")
     finally:
         lock.f.close()

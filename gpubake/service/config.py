@@ -5,7 +5,7 @@ from __future__ import annotations
 import ipaddress
 import math
 import os
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -79,6 +79,10 @@ class ServiceConfig:
                 raise OptionError(f"--{name.replace('_', '-')} must be > 0 and finite")
         if not 0 <= a.min_free_mb < math.inf:
             raise OptionError("--min-free-mb must be >= 0 and finite")
+        if not 1 <= a.port <= 65535:
+            raise OptionError(f"--port must be in 1..65535, got {a.port}")
+        # the operator's context settings, checked once here instead of failing every job
+        build_options({"gl": a.gl_backend, "device": a.device}, style="cli")
         root = None
         if a.input_root:
             root = Path(a.input_root).resolve()
@@ -145,7 +149,7 @@ def is_loopback(host: str) -> bool:
 def job_options(cfg: ServiceConfig, overrides: dict | None):
     """BakeOptions of a job: the defaults, the service's, the job's (validated by the one
     options layer, :func:`gpubake.options.build_options`); limits checked."""
-    base = build_options({"gl": cfg.gl_backend, "device": cfg.device, "quiet": True})
+    base = build_options({"quiet": True})
     base = build_options(cfg.defaults, base=base, allow=OUTPUT_OPTIONS)
     if base.layout.atlas_size > cfg.max_atlas_size:  # the default page fits the limit
         base = build_options({"atlas_size": cfg.max_atlas_size}, base=base)
@@ -163,4 +167,7 @@ def job_options(cfg: ServiceConfig, overrides: dict | None):
         raise LimitError("backend \"reference\": this service does not run the float64 "
                          "reference backend (one job can hold a core for an hour); its "
                          "operator can allow it with --allow-reference")
+    if opts.backend == "gl":
+        # the operator's context settings (checked when the service starts), not the job's
+        opts = replace(opts, gl_backend=cfg.gl_backend, device=cfg.device)
     return opts
