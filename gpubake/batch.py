@@ -94,6 +94,9 @@ class BatchEntry:
 def load_jobs(jobs: str | os.PathLike, out_root: str | os.PathLike | None) -> list[BatchEntry]:
     """Entries of a folder of scenes or a JSON/CSV manifest (see module docstring)."""
     jobs = Path(jobs)
+    if out_root is not None and Path(out_root).exists() and not Path(out_root).is_dir():
+        raise OptionError(f"-o {out_root}: is a file, not a folder (OUTROOT holds one "
+                          "output folder per scene)")
     if jobs.is_dir():
         if out_root is None:
             raise OptionError("batch over a folder needs -o OUTROOT (one subfolder per scene)")

@@ -266,6 +266,11 @@ def check_target(outdir: str | os.PathLike, *, overwrite: bool = False,
                           "of files (choose a new folder name)")
     if target.parent == target:
         raise OptionError(f"{flag} {shown}: refusing to replace the root folder")
+    for up in target.parents:  # the nearest existing folder above must be one
+        if up.exists():
+            if not up.is_dir():
+                raise OptionError(f"{flag} {shown}: {up} is a file, not a folder")
+            break
     cwd = Path.cwd().resolve()
     if contains(target, cwd):
         raise OptionError(f"{flag} {shown}: refusing to replace the current folder or one "

@@ -89,7 +89,7 @@ class PageStore:
                     self.hint_peak = max(self.hint_peak, self.hint_bytes)
         else:
             self.folder.mkdir(exist_ok=True)
-            np.save(self.folder / f"{p}.npy", arr)
+            _save(self.folder / f"{p}.npy", arr)
             self.spilled += 1
 
     def get(self, p: int) -> tuple[np.ndarray, np.ndarray]:
@@ -157,6 +157,22 @@ def unpack_owner(blob: bytes, shape: tuple[int, int]) -> np.ndarray:
     n = raw.size // 2
     values = np.cumsum(raw[n:], dtype=np.int32)
     return np.repeat(values, raw[:n]).reshape(shape)
+
+
+def _save(path: Path, arr: np.ndarray) -> None:
+    """``np.save`` of a C-contiguous array through a plain ``write``: a full disk is an
+    OSError with its errno (ENOSPC, shown as "no space left on the device writing PATH";
+    NumPy's ``tofile`` raises one without it)."""
+    from numpy.lib import format as npy
+
+    try:
+        with open(path, "wb") as f:
+            npy.write_array_header_1_0(f, npy.header_data_from_array_1_0(arr))
+            f.write(memoryview(np.ascontiguousarray(arr)).cast("B"))
+    except OSError as exc:
+        if exc.filename is None:  # a write's error names no file: this one
+            raise OSError(exc.errno, exc.strerror, str(path)) from None
+        raise
 
 
 def page_rgba(page: BakedPage) -> np.ndarray:

@@ -246,6 +246,18 @@ def test_output_that_is_a_file_is_refused(tmp_path, tiny):
     assert leftovers(tmp_path) == []
 
 
+@pytest.mark.parametrize("command", ["bake", "batch"])
+def test_output_below_a_file_is_an_option_error(tmp_path, tiny, command):
+    f = tmp_path / "some_file"
+    f.write_bytes(b"precious\n")
+    target, out = (tiny, f / "sub") if command == "bake" else (tiny.parent, f)
+    r = cli(command, target, "-o", out, *REF)
+    assert r.returncode == 2, r.stderr
+    assert "is a file, not a folder" in r.stderr, r.stderr
+    clean(r.stderr)
+    assert f.read_bytes() == b"precious\n" and leftovers(tmp_path) == []
+
+
 def test_rebake_into_previous_output_needs_no_overwrite(tmp_path, tiny):
     out = tmp_path / "out"
     r = cli("bake", tiny, "-o", out, *REF)
@@ -417,7 +429,7 @@ def test_enospc_in_page_spill(tmp_path, tiny, capsys, monkeypatch):
         calls.append(file)
         raise _enospc(file)
 
-    monkeypatch.setattr("gpubake.pagestore.np.save", save)
+    monkeypatch.setattr("gpubake.pagestore._save", save)
     code, _, err = inproc(capsys, monkeypatch, "bake", tiny, "-o", out, *REF,
                           "--page-memory", "0")
     assert calls, "no page was spilled with --page-memory 0"
@@ -518,6 +530,19 @@ def test_enospc_real_small_tmpfs(small_tmpfs):
     assert NOSPACE in r.stderr, r.stderr
     clean(r.stderr)
     assert os.listdir(small_tmpfs) == []  # no output, nothing partial
+
+
+@pytest.mark.gl
+def test_enospc_real_small_tmpfs_in_page_spill(small_tmpfs):
+    """A float page spilled to a full disk: the same message as any full disk (NumPy's
+    own writer raised one without an errno)."""
+    out = small_tmpfs / "out"
+    r = cli("demo", "-o", out, "-q", "--max-error", "0", "--page-spill", "disk",
+            "--page-memory", "0")  # a 64 MB float page onto 3 MB
+    assert r.returncode == 8, (r.returncode, r.stderr)
+    assert NOSPACE in r.stderr and ".npy" in r.stderr, r.stderr
+    clean(r.stderr)
+    assert os.listdir(small_tmpfs) == []
 
 
 # ================================================================ 6: Ctrl-C

@@ -83,6 +83,9 @@ class ServiceConfig:
             raise OptionError(f"--port must be in 1..65535, got {a.port}")
         # the operator's context settings, checked once here instead of failing every job
         build_options({"gl": a.gl_backend, "device": a.device}, style="cli")
+        data = Path(a.data_dir)
+        if data.exists() and not data.is_dir():
+            raise OptionError(f"--data-dir {a.data_dir}: is a file, not a folder")
         root = None
         if a.input_root:
             root = Path(a.input_root).resolve()
