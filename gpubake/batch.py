@@ -267,6 +267,9 @@ class BatchDisplay:
     def scene(self, row: dict) -> None:
         self.done += 1
         if self.quiet:
+            if row["status"] == "failed":  # -q keeps the errors, as a single bake does
+                self.stream.write(f"gpubake: error: {row['scene']}: {_row_detail(row)}\n")
+                self.stream.flush()
             return
         n = len(str(self.total))
         line = (f"[{self.done:>{n}}/{self.total}] {row['status']:<7} {row['scene']}  "

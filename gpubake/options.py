@@ -547,13 +547,22 @@ def build_options(values: Mapping[str, Any] | None = None, *, base: BakeOptions 
     allowed = set(SPEC) if allow is None else set(allow)
     flat = base._values()
     given: set[str] = set()
+    raw_of: dict[str, str] = {}
     for raw, value in values.items():
         key = str(raw).strip().replace("-", "_").lstrip("_")
         name = normalise_name(raw)
         spec = SPEC.get(name)
+        if spec is not None and name not in allowed and spec.runtime:
+            raise OptionError(f"{_plain(str(raw))} is not settable here: it belongs to whoever "
+                              "runs the bake (the command line's or the service's own "
+                              "option), not to one scene or job")
         if spec is None or name not in allowed:
             known = ", ".join(sorted(allowed))
             raise OptionError(f"unknown option {_plain(str(raw))}; known: {known}")
+        if name in raw_of:
+            raise OptionError(f"{_plain(raw_of[name])} and {_plain(str(raw))} name the same "
+                              "option; give it once")
+        raw_of[name] = str(raw)
         label = _label(spec, style)
         v = convert(spec, value, label)
         if key in ("no_collision", "no_texture_density", "no_texture_align"):

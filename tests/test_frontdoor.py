@@ -603,6 +603,18 @@ def test_batch_sweeps_dead_partials_of_skipped_scenes(tmp_path):
     assert leftovers(root) == []
 
 
+def test_quiet_batch_still_names_its_failed_scenes(tmp_path):
+    scenes = tmp_path / "scenes"
+    tiny_scene(scenes / "good.gltf")
+    (scenes / "bad.glb").write_bytes(b"not a glb at all")
+    r = cli("batch", scenes, "-o", tmp_path / "root", "-q", *REF)
+    assert r.returncode == 1, r.stderr
+    lines = r.stderr.splitlines()
+    assert len(lines) == 1 and "bad.glb" in lines[0] and "exit 3" in lines[0], r.stderr
+    assert r.stdout == ""
+    clean(r.stderr)
+
+
 def test_batch_keeps_partials_of_live_processes(tmp_path):
     scenes = tmp_path / "scenes"
     tiny_scene(scenes / "room.glb")
@@ -949,6 +961,18 @@ def test_info_says_what_is_missing(tmp_path):
     r = cli("info", scene)
     assert r.returncode == 0, r.stderr
     assert "_ILLUMINANCE_POS" in r.stdout and "lonely_tri" in r.stdout, r.stdout
+    assert "refuses it (exit 5)" in r.stdout, r.stdout
+    clean(r.stderr)
+
+
+def test_info_names_the_exit_code_bake_would_give(tmp_path):
+    scene = textured_gltf_external(tmp_path / "s")
+    (tmp_path / "s" / "res" / "scene.bin").unlink()  # a missing file: exit 4
+    bake = cli("bake", scene, "-o", tmp_path / "out", *REF)
+    assert bake.returncode == 4, bake.stderr
+    r = cli("info", scene)
+    assert r.returncode == 0, r.stderr
+    assert "refuses it (exit 4)" in r.stdout, r.stdout
     clean(r.stderr)
 
 

@@ -123,10 +123,13 @@ def test_unknown_name_lists_the_known_ones():
 
 def test_unknown_name_lists_only_the_allowed_ones():
     allowed = [n for n in SPEC if n not in RUNTIME]
+    for n in RUNTIME:  # a run-wide option where a scene's are given: said so
+        with pytest.raises(OptionError, match=f"^'{n}' is not settable here"):
+            build_options({n: SPEC[n].default}, allow=allowed)
     with pytest.raises(OptionError) as info:
-        build_options({"quiet": True}, allow=allowed)
+        build_options({"quiett": True}, allow=allowed)
     msg = str(info.value)
-    assert "quiet" in msg.split(";")[0]
+    assert "quiett" in msg.split(";")[0]
     known = msg.split("known:")[1]
     for n in RUNTIME:
         assert n not in [k.strip() for k in known.split(",")], n
@@ -289,3 +292,11 @@ def test_range_messages_are_plain_numbers(name):
     assert "np." not in msg and "float64" not in msg, msg
     shown = str(int(bad)) if float(bad).is_integer() else repr(float(bad))
     assert f"got {shown}" in msg or f"got {float(bad)!r}" in msg, msg
+
+
+@pytest.mark.parametrize("values", [{"formats": "gltf", "format": "vrml"},
+                                    {"no_collision": True, "collision": True},
+                                    {"atlas-size": 512, "atlas_size": 1024}])
+def test_one_option_named_twice_is_refused(values):
+    with pytest.raises(OptionError, match="name the same option; give it once"):
+        build_options(values)

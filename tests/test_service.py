@@ -410,7 +410,7 @@ def test_hostile_uploads(server):
                        ({"bogus": 1}, "unknown option"), ({"atlas_size": 4096}, "limit"),
                        ({"atlas_size": "x"}, "number"), ({"false_color": "/etc/passwd"},
                                                          "not accepted"),
-                       ({"gl_backend": "osmesa"}, "unknown option")):
+                       ({"gl_backend": "osmesa"}, "not settable here")):
         status, doc = api.submit(file=("a.glb", glb()), options=opts)
         assert status == 422 and word in doc["error"]["message"], (opts, doc)
     for t in ("0", "-1", "61", "nan", "abc"):

@@ -45,7 +45,7 @@ def register_demo(sub) -> None:
                    help="first light the room with Radiance (gpubake illuminate: point lights "
                         "in its four lamp shades, the window panel) instead of using its "
                         "stored illuminance; needs pip install 'gpubake[radiance]'")
-    p.add_argument("--illuminate-quality", default=None, metavar="Q",
+    p.add_argument("--illuminate-quality", default=None, choices=["low", "medium", "high"],
                    help="with --illuminate: low, medium or high (default low)")
     p.set_defaults(func=cmd_demo)
 
@@ -184,7 +184,9 @@ def _info_unbakeable(a: argparse.Namespace, exc: Exception) -> int:
     print("  cannot be baked as it is (docs/SCENE_FORMAT.md lists what a scene needs):")
     for r in reasons:
         print(f"    - {r}")
-    print("  `gpubake bake` refuses it (exit 5 for missing or invalid data).")
+    code = getattr(exc, "exit_code", None)
+    print(f"  `gpubake bake` refuses it (exit {code})." if isinstance(code, int)
+          else "  `gpubake bake` refuses it.")
     return 0
 
 
