@@ -37,6 +37,7 @@ from pathlib import Path, PurePosixPath
 from typing import Any
 
 from .errors import GLUnavailableError, GpubakeError, OptionError
+from .options import GENERATED
 
 # ---------------------------------------------------------------- worker side
 _GL_LOCK = threading.Lock()
@@ -157,6 +158,8 @@ def _scene_task(payload: dict) -> dict:
             target.write_bytes(data)
         out = tmp / "out"
         opts = payload["opts"]
+        if payload.get("table"):  # the client's table, shipped: read from here
+            opts = replace(opts, false_color=str(src / _safe_rel(payload["table"])))
 
         def work():
             gl = _session_for(opts)
@@ -311,6 +314,11 @@ def bake_distributed(scene_path, outdir, opts, address: str, *, overwrite: bool 
             client.close()
 
 
+#: where a shipped false-colour table lands in a worker's copy of the inputs (a name no
+#: scene file has: the scene's own files are relative paths below its folder)
+_TABLE_DIR = "..gpubake-table"
+
+
 def _payload(item: dict) -> dict:
     scene = Path(item["scene"])
     base = scene.parent.resolve()
@@ -319,8 +327,18 @@ def _payload(item: dict) -> dict:
         p = base / f["file"]
         if p.is_file():
             files[f["file"]] = p.read_bytes()
+    opts = replace(item["opts"], quiet=True)
+    table = None
+    if opts.false_color not in (None, GENERATED):  # the table travels with the scene
+        src = Path(opts.false_color)
+        try:
+            data = src.read_bytes()
+        except OSError as exc:
+            raise OptionError(f"--false-color {src}: {exc.strerror or exc}") from None
+        table = f"{_TABLE_DIR}/{src.name}"
+        files[table] = data
     return {"scene": os.path.relpath(scene.resolve(), base).replace(os.sep, "/"),
-            "files": files, "opts": replace(item["opts"], quiet=True),
+            "files": files, "opts": opts, "table": table,
             "extra_report": item.get("extra_report"), "origin": str(scene.parent)}
 
 

@@ -294,3 +294,33 @@ def test_preflight_deep_chains_and_image_headers(tmp_path):
     pf = preflight(tmp_path / "img.gltf")
     assert pf.image_sizes == [(100_000, 100_000), (30_000, 20_000)]
     assert pf.largest_image_pixels == 10**10
+
+
+def test_dask_scene_payload_carries_the_false_colour_table(tmp_path):
+    """batch --dask ships a scene's false-colour table with its files: the worker bakes
+    from its own copy (no shared file system), with the same legend and atlases."""
+    from gpubake.batch import plan
+    from gpubake.distributed import _payload, _scene_task
+
+    d = tmp_path / "jobs"
+    d.mkdir()
+    make_scene(d / "s.gltf")
+    table = d / "bands.json"
+    table.write_text(json.dumps({"bands": [{"min": 0, "max": 50, "color": "#2b83ba"},
+                                           {"min": 50, "max": 1e4, "color": "#fdae61"}]}))
+    (d / "jobs.json").write_text(json.dumps({"defaults": {
+        "backend": "reference", "atlas_size": 64, "texel_size": 0.1, "max_error": 0,
+        "false_color": "bands.json"}, "scenes": ["s.gltf"]}))
+    (item,) = plan(load_jobs(d / "jobs.json", None), BakeOptions(quiet=True), force=True)
+    assert "error" not in item, item
+    payload = _payload(item)
+    assert payload["table"] and payload["files"][payload["table"]] == table.read_bytes()
+    local = _scene_task(payload)
+    table.unlink()  # the worker's copy only
+    res = _scene_task(payload)
+    assert "error" not in res, res
+    assert "legend.png" in res["files"]
+    assert res["files"].keys() == local["files"].keys()
+    for name in res["files"]:
+        if name.endswith(".png"):
+            assert res["files"][name] == local["files"][name], name
