@@ -349,6 +349,16 @@ def _exchange(a: Path, b: Path) -> bool:
     return fn(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0
 
 
+#: output folders this process has put in place, in order (:func:`committed`)
+_COMMITTED: list[Path] = []
+
+
+def committed() -> tuple[Path, ...]:
+    """The output folders this process has swapped into place so far (an interrupted
+    command says which of its outputs are complete)."""
+    return tuple(_COMMITTED)
+
+
 def commit_dir(tmp: Path, outdir: Path) -> None:
     """Move the finished folder into place. Where the kernel can swap two folders in one
     step the output path always holds a complete output (the previous one, then the new
@@ -356,14 +366,17 @@ def commit_dir(tmp: Path, outdir: Path) -> None:
     with writing(outdir):
         if outdir.exists():
             if _exchange(tmp, outdir):
+                _COMMITTED.append(outdir)
                 shutil.rmtree(tmp, ignore_errors=True)  # tmp now holds the previous output
                 return
             old = outdir.parent / f".{outdir.name}.old-{os.getpid()}"
             os.replace(outdir, old)
             os.replace(tmp, outdir)
+            _COMMITTED.append(outdir)
             shutil.rmtree(old, ignore_errors=True)
         else:
             os.replace(tmp, outdir)
+            _COMMITTED.append(outdir)
 
 
 @contextlib.contextmanager
@@ -384,7 +397,7 @@ def staged(outdir: str | os.PathLike) -> Iterator[Path]:
 
 
 __all__ = ["LEGEND", "REPORT", "WRITE_ERRNOS", "atomic_file", "atomic_path", "check_target",
-           "commit_dir", "contains", "foreign_entries", "input_locations",
+           "commit_dir", "committed", "contains", "foreign_entries", "input_locations",
            "json_bytes", "read_complete_report", "read_report", "report_files",
            "resolve_target", "stage_dir", "staged", "sweep", "write_bytes_atomic",
            "write_error", "write_json_atomic", "writing"]

@@ -547,7 +547,9 @@ def test_enospc_real_small_tmpfs_in_page_spill(small_tmpfs):
 
 # ================================================================ 6: Ctrl-C
 @pytest.mark.gl
-def test_ctrl_c_leaves_previous_output(tmp_path):
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)],
+                         ids=["ctrl-c", "sigterm"])
+def test_ctrl_c_leaves_previous_output(tmp_path, sig, code):
     out = tmp_path / "out"
     r = cli("demo", "-o", out, *FAST)
     assert r.returncode == 0, r.stderr
@@ -567,18 +569,41 @@ def test_ctrl_c_leaves_previous_output(tmp_path):
             if line.startswith("gpubake: layout:"):
                 break
         assert seen and seen[-1].startswith("gpubake: layout:"), "".join(seen)
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(sig)
         _, rest = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
     err = "".join(seen) + rest
-    assert proc.returncode == 130, err
+    assert proc.returncode == code, err
     clean(err)
-    assert "KeyboardInterrupt" not in err, err
+    assert "KeyboardInterrupt" not in err and "as it was before" in err, err
     assert snapshot(out) == before
     assert leftovers(tmp_path) == []
+
+
+def test_interrupt_after_an_output_is_in_place_says_so(tmp_path, monkeypatch, capsys):
+    """An interrupt after a folder was swapped into place (the summary being printed, the
+    next scene of a batch) names the complete outputs instead of claiming none changed."""
+    import argparse
+
+    from gpubake import outdir
+    from gpubake.cli.main import run
+
+    out = tmp_path / "out"
+
+    def command(a):
+        tmp = outdir.stage_dir(out)
+        outdir.commit_dir(tmp, out)
+        raise KeyboardInterrupt
+
+    assert run(argparse.Namespace(func=command)) == 130
+    err = capsys.readouterr().err
+    assert f"complete before it: {out}" in err, err
+    assert run(argparse.Namespace(func=lambda a: (_ for _ in ()).throw(KeyboardInterrupt))) \
+        == 130
+    assert "as it was before this command" in capsys.readouterr().err
 
 
 # ================================================================ 7: batch sweeps leftovers

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 import traceback
 
@@ -61,16 +62,43 @@ def _stdout_gone() -> int:
     return 141
 
 
+class Terminated(BaseException):
+    """SIGTERM, raised where the command is (as Ctrl-C's KeyboardInterrupt is), so that
+    the staging folder is removed on the way out."""
+
+
+def _terminate(signum, frame) -> None:
+    raise Terminated
+
+
+def _interrupted(how: str, before: int) -> str:
+    from ..outdir import committed
+
+    done = committed()[before:]
+    if not done:
+        return f"gpubake: {how}; the output folder is as it was before this command"
+    names = ", ".join(str(p) for p in done[:3]) + (f" and {len(done) - 3} more"
+                                                    if len(done) > 3 else "")
+    return (f"gpubake: {how}; complete before it: {names}; any output still in progress "
+            "is as it was before this command")
+
+
 def run(a: argparse.Namespace) -> int:
     """Run a parsed command; every failure becomes a message and an exit code."""
+    from ..outdir import committed
+
+    before = len(committed())
     try:
         return a.func(a)
     except GpubakeError as exc:
         _say(f"gpubake: error: {exc}")
         return exc.exit_code
     except KeyboardInterrupt:
-        _say("gpubake: interrupted; the output folder is as it was before this command")
+        _say(_interrupted("interrupted", before))
         return 130
+    except Terminated:
+        _say(_interrupted("terminated", before))
+        return 143
     except BrokenPipeError:
         return _stdout_gone()
     except OSError as exc:
@@ -103,7 +131,15 @@ def main(argv: list[str] | None = None) -> int:
     from ..memory import tune_process_memory
 
     tune_process_memory()  # pages reuse the memory of the previous page (gpubake.memory)
-    code = run(a)
+    try:  # SIGTERM as Ctrl-C: staged output removed, a message, exit 143
+        previous = signal.signal(signal.SIGTERM, _terminate)
+    except ValueError:  # not the main thread: leave the signal alone
+        previous = None
+    try:
+        code = run(a)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     try:
         sys.stdout.flush()
     except BrokenPipeError:
