@@ -492,10 +492,12 @@ def _check_rules(o: BakeOptions, given: set[str], style: str = "name") -> None:
                               f"{lab('exposure')}")
     for name, v in o.tonemap_params.items():
         _check_value(SPEC[name], v, lab(name))
-    if set_("gzip") and "vrml" not in o.formats:
+    # VRML is written for vrml, and for html alone (the page's scene then)
+    vrml = "vrml" in o.formats or set(o.formats) == {"html"}
+    if set_("gzip") and not vrml:
         raise OptionError(f"{lab('gzip')} applies to VRML output; add vrml to "
                           f"{lab('format')}")
-    if set_("collision") and "vrml" not in o.formats:
+    if set_("collision") and not vrml:
         raise OptionError(f"{lab('collision')} applies to VRML output; add vrml to "
                           f"{lab('format')}")
     if set_("viewer_assets") and "html" not in o.formats:

@@ -745,6 +745,8 @@ BAD = [
      {"tonemap": "drago", "fc_max": 100}, ["tonemap"]),
     ("gzip-with-x3d", ["--gzip", "--format", "x3d"], {"gzip": True, "format": "x3d"},
      ["gzip"]),
+    ("gzip-with-html-showing-x3d", ["--gzip", "--format", "x3d,html"],
+     {"gzip": True, "format": "x3d,html"}, ["gzip"]),
     ("device-with-reference", ["--device", "0", "--backend", "reference"],
      {"device": 0, "backend": "reference"}, ["device"]),
 ]
@@ -764,6 +766,9 @@ GOOD = [
      {"fc_max": 100, "fc_steps": 4, "fc_log": 2}),
     ("table-contours", ["--false-color", "TABLE", "--fc-contours"],
      {"false_color": "TABLE", "fc_contours": True}),
+    # html alone writes its scene as VRML: the VRML options apply
+    ("html-alone-gzip-no-collision", ["--format", "html", "--gzip", "--no-collision"],
+     {"format": "html", "gzip": True, "no_collision": True}),
 ]
 
 
