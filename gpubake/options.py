@@ -445,7 +445,11 @@ def _check_rules(o: BakeOptions, given: set[str], style: str = "name") -> None:
         return _label(SPEC[name], style)
 
     def set_(name: str) -> bool:
-        return name in given or _get(o, name) != SPEC[name].default
+        # given, or not the default; a switch given at its default asks for nothing
+        # (``"gzip": false`` with glTF output: accepted, as leaving it out)
+        spec = SPEC[name]
+        at_default = _get(o, name) == spec.default
+        return not at_default or (name in given and spec.kind != "bool")
 
     fc = o.false_color is not None
     generated = o.false_color == GENERATED

@@ -300,3 +300,23 @@ def test_range_messages_are_plain_numbers(name):
 def test_one_option_named_twice_is_refused(values):
     with pytest.raises(OptionError, match="name the same option; give it once"):
         build_options(values)
+
+
+@pytest.mark.parametrize("values", [{"format": "gltf", "gzip": False},
+                                    {"format": "gltf", "collision": True},
+                                    {"format": "gltf", "no_collision": False},
+                                    {"fc_contours": False, "fc_smooth": False},
+                                    {"tonemap": "drago", "human_contrast": False}])
+def test_a_switch_at_its_default_is_accepted_anywhere(values):
+    """A full options object from an API client or a manifest may name every switch:
+    one left at its default asks for nothing, so nothing is ignored."""
+    assert build_options(values) == build_options({k: v for k, v in values.items()
+                                                   if k in ("format", "tonemap")})
+
+
+@pytest.mark.parametrize("values", [{"format": "gltf", "gzip": True},
+                                    {"format": "gltf", "no_collision": True},
+                                    {"tonemap": "drago", "key": 0.18}])
+def test_a_value_that_would_be_ignored_is_refused_even_at_its_default(values):
+    with pytest.raises(OptionError):
+        build_options(values)
