@@ -314,8 +314,8 @@ def child_main(work: Path) -> int:
 
 
 # ---------------------------------------------------------------- parent
-def gpubake_pages(scene, layout, repeat: int, fill: str = "pipelined", gl=None
-                  ) -> tuple[list, list, list[dict], str]:
+def gpubake_pages(scene, layout, repeat: int, fill: str = "pipelined", gl=None,
+                  fillers: int | None = None) -> tuple[list, list, list[dict], str]:
     """GLBaker on every page + gutter fill, ``repeat`` times. Returns (filled pages,
     covered masks, per-run timings, renderer) of the last run.
 
@@ -323,14 +323,15 @@ def gpubake_pages(scene, layout, repeat: int, fill: str = "pipelined", gl=None
     drawn, as the pipeline's colour pass fills beside its draws (``_pass_write``); the
     bake call is then the loop's wall time; "serial" -- each page filled after its draw
     on this thread (the bake call is the sum). gl: the GLSession (default: the process's
-    shared one)."""
+    shared one). fillers: threads of the pipelined fill (default: the pipeline's,
+    ``pipeline.PAGE_THREADS``: page p + 1's fill may start before page p's is done)."""
     from concurrent.futures import ThreadPoolExecutor
 
     from gpubake import post
     from gpubake.gl.session import shared_session
     from gpubake.layout import page_inputs
     from gpubake.pagestore import page_rgba
-    from gpubake.pipeline import BakeOptions, make_baker
+    from gpubake.pipeline import PAGE_THREADS, BakeOptions, make_baker
 
     if fill not in ("pipelined", "serial"):
         raise ValueError(f"fill must be 'pipelined' or 'serial', got {fill!r}")
@@ -346,7 +347,8 @@ def gpubake_pages(scene, layout, repeat: int, fill: str = "pipelined", gl=None
         return arr[:, :, :3], cov, time.perf_counter() - t
 
     runs = []
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="peer-fill") as filler:
+    threads = PAGE_THREADS if fillers is None else int(fillers)
+    with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="peer-fill") as filler:
         for _ in range(repeat):
             t = time.perf_counter()
             # one session for all runs: context and programs made on the first run only

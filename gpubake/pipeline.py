@@ -34,6 +34,12 @@ from .pagestore import Budget, PageStore
 from .stages import BakedPage, ExportMesh, Layout, PageBaker, ProgressFn, Scene
 from .summary import scene_summary
 
+#: threads of the colour pass's gutter fill and of its PNG writer, each: page p's fill
+#: (or encode) may run beside page p - 1's, where the draws outpace them (a GPU: draws of
+#: milliseconds against ~0.1 s of NumPy or zlib, which release the GIL); with llvmpipe a
+#: draw takes longer than a fill, so the second thread is rarely busy
+PAGE_THREADS = min(2, os.cpu_count() or 1)
+
 
 # ---------------------------------------------------------------- progress
 class Progress:
@@ -386,13 +392,15 @@ def _pass_write(layout, store: PageStore, colourer, stage: Path, opts: BakeOptio
             writes.pop(0).result()
         progress("color", p + 1, npages)
 
-    # a pipeline of three threads: this one draws page p + 1 (or reads it back) and
-    # colours page p (GL), a filler fills page p's gutter meanwhile, a writer encodes the
-    # pages (zlib, ISA-L and NumPy release the GIL); pages in order, at most two float
-    # pages in flight besides the store's
+    # a pipeline: this thread draws page p + 1 (or reads it back) and colours page p
+    # (GL), the fillers fill page p + 1's gutter meanwhile (and page p's, if it is not
+    # done), the writers encode the pages (zlib, ISA-L and NumPy release the GIL); pages
+    # in order, at most two float pages in flight besides the store's
     writes: list = []
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="gpubake-write") as writer, \
-            ThreadPoolExecutor(max_workers=1, thread_name_prefix="gpubake-fill") as filler:
+    with ThreadPoolExecutor(max_workers=PAGE_THREADS, thread_name_prefix="gpubake-write"
+                            ) as writer, \
+            ThreadPoolExecutor(max_workers=PAGE_THREADS, thread_name_prefix="gpubake-fill"
+                               ) as filler:
         pending = None
         for p in range(npages):
             page = store.get_rgba(p)  # (H, W, 4): L and the owner's bits
