@@ -32,7 +32,7 @@ import json
 import os
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Protocol, TextIO
@@ -221,17 +221,25 @@ def _is_batch_report(path: Path) -> bool:
             and isinstance(doc.get("scenes"), list) and "executor" in doc)
 
 
-def check_report_path(path: str | os.PathLike, entries: list[BatchEntry]) -> Path:
+def check_report_path(path: str | os.PathLike, entries: list[BatchEntry], *,
+                      overwrite: bool = False,
+                      protect: Iterable[str | os.PathLike] = ()) -> Path:
     """Refuse (exit 2) a batch report path that would replace a file gpubake did not
-    write -- anything but a previous batch report (the manifest, a scene, a user's
-    file) -- or that lies inside an output folder; returns it absolute."""
+    write -- anything but a previous batch report; with ``overwrite`` a user's file, but
+    never an input: a scene, a file it references, the manifest (``protect``) -- or that
+    lies inside an output folder; returns it absolute."""
     p = Path(os.path.abspath(os.fspath(path)))
     hint = "name another file with --report"
     if p.is_symlink() or (p.exists() and not p.is_file()):
         raise OptionError(f"batch report {path}: is not a plain file; {hint}")
-    if p.exists() and not _is_batch_report(p):
+    here = input_locations(p)
+    for f in [*protect, *(e.scene for e in entries)]:
+        if here & input_locations(f):
+            raise OptionError(f"batch report {path}: is {f}, an input of this batch; {hint} "
+                              "(--overwrite does not change this)")
+    if p.exists() and not overwrite and not _is_batch_report(p):
         raise OptionError(f"batch report {path}: the file exists and is not a gpubake batch "
-                          f"report; refusing to replace it ({hint}, or remove it)")
+                          f"report; refusing to replace it ({hint}, or pass --overwrite)")
     for e in entries:
         out = resolve_target(e.output)
         if any(contains(out, loc) for loc in input_locations(p)):
@@ -413,13 +421,18 @@ def _ok_row(item: dict, report: dict) -> dict:
 def run_batch(entries: list[BatchEntry], base_opts: BakeOptions, *, force: bool = False,
               report_path: str | os.PathLike, executor: Executor | None = None,
               stream: TextIO | None = None, quiet: bool = False,
-              overwrite: bool = False) -> dict:
+              overwrite: bool = False, manifest: str | os.PathLike | None = None) -> dict:
     """Bake every entry with ``executor`` (default: :class:`LocalExecutor`) and write
-    ``report_path`` (batch.json) after every scene."""
+    ``report_path`` (batch.json) after every scene (checked first:
+    :func:`check_report_path`; ``manifest``: the jobs file, an input too)."""
     executor = executor or LocalExecutor()
-    report_path = check_report_path(report_path, entries)
     t0 = time.time()
     items = plan(entries, base_opts, force, overwrite)
+    inputs = [manifest] if manifest is not None else []
+    for item in items:
+        inputs += item.get("protect", [])
+    report_path = check_report_path(report_path, entries, overwrite=overwrite,
+                                    protect=inputs)
     display = BatchDisplay(len(items), stream, quiet)
     rows: list[dict | None] = [None] * len(items)
     doc = {"gpubake_version": __version__, "started": t0, "finished": None,

@@ -349,23 +349,39 @@ def _manifest(tmp_path, rows) -> Path:
     return m
 
 
-@pytest.mark.parametrize("where", ["scene", "manifest", "user-file", "default-user-file"])
-def test_batch_report_never_replaces_a_users_file(tmp_path, where):
-    scene = tiny_scene(tmp_path / "s.glb")
-    manifest = _manifest(tmp_path, [{"scene": "s.glb", "output": "o"}])
+@pytest.mark.parametrize("where, overwrite", [
+    ("scene", False), ("scene", True), ("manifest", False), ("manifest", True),
+    ("texture", True), ("user-file", False), ("default-user-file", False)])
+def test_batch_report_never_replaces_a_users_file(tmp_path, where, overwrite):
+    """Only a previous batch report is replaced; --overwrite allows a user's file, never
+    an input (the scene, a file it references, the manifest)."""
+    scene = textured_gltf_external(tmp_path / "in")
+    manifest = _manifest(tmp_path, [{"scene": "in/scene.gltf", "output": "o"}])
     notes = tmp_path / "notes.json"
     notes.write_text('{"mine": 1}\n')
-    report = {"scene": scene, "manifest": manifest, "user-file": notes,
-              "default-user-file": tmp_path / "batch.json"}[where]
+    report = {"scene": scene, "manifest": manifest, "texture": scene.parent / "res" / "tex.png",
+              "user-file": notes, "default-user-file": tmp_path / "batch.json"}[where]
     if where == "default-user-file":
         report.write_text("my own batch.json\n")
     before = snapshot(tmp_path)
     extra = [] if where == "default-user-file" else ["--report", report]
-    r = cli("batch", manifest, *extra, *REF)
+    r = cli("batch", manifest, *extra, *REF, *(["--overwrite"] if overwrite else []))
     assert r.returncode == 2, r.stderr
     assert str(report.name) in r.stderr and "batch report" in r.stderr, r.stderr
+    if overwrite:
+        assert "an input of this batch" in r.stderr, r.stderr
     clean(r.stderr)
     assert snapshot(tmp_path) == before  # nothing baked, nothing replaced
+
+
+def test_batch_report_over_a_users_file_with_overwrite(tmp_path):
+    tiny_scene(tmp_path / "s.glb")
+    manifest = _manifest(tmp_path, [{"scene": "s.glb", "output": "o"}])
+    notes = tmp_path / "notes.json"
+    notes.write_text('{"mine": 1}\n')
+    r = cli("batch", manifest, "--report", notes, "--overwrite", *REF)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(notes.read_text())["scenes"][0]["status"] == "ok"
 
 
 def test_batch_report_replaces_its_previous_report_only(tmp_path):

@@ -322,7 +322,9 @@ def register_batch(sub) -> None:
     add_bake_options(p)
     p.add_argument("--force", action="store_true", help="rebake even unchanged scenes")
     p.add_argument("--report", metavar="PATH", default=None,
-                   help="batch.json path (default: OUTROOT/batch.json or beside the manifest)")
+                   help="batch.json path (default: OUTROOT/batch.json or beside the manifest); "
+                        "replaces only a previous batch report (with --overwrite any file "
+                        "but an input)")
     p.add_argument("--dask", metavar="ADDRESS", default=None,
                    help="bake on a Dask distributed cluster, e.g. tcp://scheduler:8786")
     p.set_defaults(func=cmd_batch)
@@ -348,7 +350,8 @@ def cmd_batch(a: argparse.Namespace) -> int:
         executor = LocalExecutor()
     try:
         doc = run_batch(entries, base, force=a.force, report_path=report, executor=executor,
-                        quiet=base.quiet, overwrite=a.overwrite)
+                        quiet=base.quiet, overwrite=a.overwrite,
+                        manifest=jobs if jobs.is_file() else None)
     finally:
         executor.close()
     if not base.quiet:
