@@ -40,8 +40,9 @@ from typing import Any, Protocol, TextIO
 from . import __version__
 from .errors import GpubakeError, OptionError
 from .exchange.preflight import preflight
-from .options import OUTPUT_OPTIONS, BakeOptions, build_options, input_paths
+from .options import OUTPUT_OPTIONS, BakeOptions, build_options, input_paths, merge_values
 from .outdir import (
+    check_parents,
     check_target,
     contains,
     input_locations,
@@ -97,6 +98,8 @@ def load_jobs(jobs: str | os.PathLike, out_root: str | os.PathLike | None) -> li
     if out_root is not None and Path(out_root).exists() and not Path(out_root).is_dir():
         raise OptionError(f"-o {out_root}: is a file, not a folder (OUTROOT holds one "
                           "output folder per scene)")
+    if out_root is not None:
+        check_parents(out_root, f"-o {out_root}")
     if jobs.is_dir():
         if out_root is None:
             raise OptionError("batch over a folder needs -o OUTROOT (one subfolder per scene)")
@@ -134,7 +137,11 @@ def load_jobs(jobs: str | os.PathLike, out_root: str | os.PathLike | None) -> li
             opts = item.get("options") or {}
             if not isinstance(opts, dict):
                 raise OptionError(f"{jobs}: entry {i}: \"options\" must be an object")
-            rows.append((item["scene"], item.get("output"), {**defaults, **opts}))
+            try:
+                merged = merge_values(defaults, opts)
+            except OptionError as exc:
+                raise OptionError(f"{jobs}: entry {i}: {exc}") from None
+            rows.append((item["scene"], item.get("output"), merged))
     elif suffix == ".csv":
         rows = []
         try:
@@ -154,9 +161,12 @@ def load_jobs(jobs: str | os.PathLike, out_root: str | os.PathLike | None) -> li
                             opts = json.loads(row["options"])
                         except json.JSONDecodeError as exc:
                             raise OptionError(f"{jobs}: row {i + 2}: options: {exc}") from None
-                    for k, v in row.items():
-                        if k not in ("scene", "output", "options") and v != "":
-                            opts[k] = v
+                    cols = {k: v for k, v in row.items()
+                            if k not in ("scene", "output", "options") and v != ""}
+                    try:
+                        opts = merge_values(opts, cols)  # a column over the options cell
+                    except OptionError as exc:
+                        raise OptionError(f"{jobs}: row {i + 2}: {exc}") from None
                     rows.append((row["scene"], row.get("output") or None, opts))
         except (OSError, UnicodeDecodeError, csv.Error) as exc:
             raise OptionError(f"{jobs}: not a CSV manifest: {exc}") from None
@@ -232,6 +242,7 @@ def check_report_path(path: str | os.PathLike, entries: list[BatchEntry], *,
     hint = "name another file with --report"
     if p.is_symlink() or (p.exists() and not p.is_file()):
         raise OptionError(f"batch report {path}: is not a plain file; {hint}")
+    check_parents(p, f"batch report {path}")
     here = input_locations(p)
     for f in [*protect, *(e.scene for e in entries)]:
         if here & input_locations(f):
@@ -333,11 +344,13 @@ def _error_message(exc: BaseException) -> tuple[str, int]:
 
 
 def plan(entries: list[BatchEntry], base_opts: BakeOptions, force: bool,
-         overwrite: bool = False) -> list[dict]:
+         overwrite: bool = False, manifest: str | os.PathLike | None = None) -> list[dict]:
     """Per entry: options, input hash and whether the existing output is current.
 
     Leftovers of killed bakes beside every output are swept here, also for scenes that
-    are skipped; an output folder that would lose a user's file fails its scene."""
+    are skipped; an output folder that would lose a user's file fails its scene -- one
+    holding an input of any scene of the batch (or the manifest) too, even with
+    ``overwrite``."""
     out = []
     for e in entries:
         item: dict[str, Any] = {"entry": e, "scene": str(e.scene), "output": str(e.output)}
@@ -353,15 +366,35 @@ def plan(entries: list[BatchEntry], base_opts: BakeOptions, force: bool,
             item["protect"] = [*(str(base / f["file"]) for f in files
                                  if not f["file"].startswith("false_color:")),
                                *input_paths(opts)]
+        except GpubakeError as exc:
+            item["error"], item["exit_code"] = _error_message(exc)
+        out.append(item)
+    # every folder holding an input of the batch, and the input (a row's output must
+    # contain none: its bake replaces the folder, --overwrite or not)
+    holders: dict[Path, str] = {}
+    for f in [*([manifest] if manifest is not None else []),
+              *(f for item in out for f in item.get("protect", ()))]:
+        for loc in input_locations(f):
+            for folder in (loc, *loc.parents):
+                holders.setdefault(folder, str(f))
+    for item in out:
+        if "error" in item:
+            continue
+        e = item["entry"]
+        try:
+            held = holders.get(resolve_target(e.output))
+            if held is not None:
+                raise OptionError(f"output {e.output}: the output folder would contain {held}, "
+                                  "an input of this batch; choose a folder that holds no "
+                                  "input files (--overwrite does not change this)")
             check_target(e.output, overwrite=overwrite, flag="output",
                          protect=item["protect"])
             prev = None if force else read_complete_report(e.output)
-            item["skip"] = bool(prev and prev.get("input_hash") == key)
+            item["skip"] = bool(prev and prev.get("input_hash") == item["input_hash"])
             if item["skip"]:
                 item["previous"] = prev
         except GpubakeError as exc:
             item["error"], item["exit_code"] = _error_message(exc)
-        out.append(item)
     return out
 
 
@@ -427,7 +460,7 @@ def run_batch(entries: list[BatchEntry], base_opts: BakeOptions, *, force: bool 
     :func:`check_report_path`; ``manifest``: the jobs file, an input too)."""
     executor = executor or LocalExecutor()
     t0 = time.time()
-    items = plan(entries, base_opts, force, overwrite)
+    items = plan(entries, base_opts, force, overwrite, manifest)
     inputs = [manifest] if manifest is not None else []
     for item in items:
         inputs += item.get("protect", [])

@@ -204,7 +204,7 @@ def connect(address: str):
                           "pip install 'gpubake[dask]'") from None
     try:
         return Client(address, timeout=timeout)
-    except ValueError as exc:  # the address itself (no port, an unknown protocol)
+    except (ValueError, TypeError) as exc:  # the address (no port, a protocol not here)
         raise OptionError(f"--dask {address}: not a scheduler address ({exc}); e.g. "
                           "tcp://scheduler:8786") from None
     except (OSError, TimeoutError) as exc:
@@ -355,6 +355,9 @@ def _write_output(item: dict, result: dict, overwrite: bool) -> None:
             if rel == "report.json":
                 report = json.loads(data)
                 report.setdefault("input", {})["file"] = item["scene"]
+                table = item["opts"].false_color
+                if table not in (None, GENERATED) and isinstance(report.get("options"), dict):
+                    report["options"]["false_color"] = table  # the client's, not the copy
                 result["report"] = report
                 data = json_bytes(report)
             target.write_bytes(data)

@@ -534,6 +534,24 @@ def normalise_name(raw: Any) -> str:
     return ALIASES.get(name, name)
 
 
+def merge_values(*layers: Mapping[str, Any]) -> dict[str, Any]:
+    """Layers of flat option values (a manifest's defaults, then a row's), merged by
+    option: a later layer's value wins whichever name it uses (``formats`` over
+    ``format``), each option kept once under the name its winning layer gave; one layer
+    naming an option twice is an :class:`OptionError` (as in :func:`build_options`)."""
+    merged: dict[str, tuple[Any, Any]] = {}
+    for layer in layers:
+        seen: dict[str, Any] = {}
+        for raw, value in layer.items():
+            name = normalise_name(raw)
+            if name in seen:
+                raise OptionError(f"{_plain(str(seen[name]))} and {_plain(str(raw))} name the "
+                                  "same option; give it once")
+            seen[name] = raw
+            merged[name] = (raw, value)
+    return {raw: value for raw, value in merged.values()}
+
+
 def build_options(values: Mapping[str, Any] | None = None, *, base: BakeOptions | None = None,
                   style: str = "name", allow: Iterable[str] | None = None) -> BakeOptions:
     """BakeOptions from flat option names (see :data:`SPECS`), on top of ``base``.
@@ -644,4 +662,4 @@ def false_color_table(opts: BakeOptions):
 
 
 __all__ = ["BakeOptions", "GENERATED", "OUTPUT_OPTIONS", "RUNTIME", "SPECS", "Spec",
-           "build_options", "false_color_table", "input_paths"]
+           "build_options", "false_color_table", "input_paths", "merge_values"]

@@ -23,6 +23,7 @@ This module depends on nothing else in gpubake but :mod:`gpubake.errors`.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import ctypes
 import errno
@@ -244,6 +245,16 @@ def input_locations(f: str | os.PathLike) -> set[Path]:
     return {ab, Path(os.path.realpath(ab.parent)) / ab.name, Path(os.path.realpath(ab))}
 
 
+def check_parents(path: str | os.PathLike, label: str) -> None:
+    """Refuse (exit 2) a path that cannot be made: the nearest existing folder above it
+    is a file. label: how the message names the path (``-o out``)."""
+    for up in Path(os.path.abspath(os.fspath(path))).parents:
+        if up.exists():
+            if not up.is_dir():
+                raise OptionError(f"{label}: {up} is a file, not a folder")
+            return
+
+
 def resolve_target(outdir: str | os.PathLike) -> Path:
     """The absolute output path (a symlink to a folder is followed: the link stays)."""
     p = Path(os.path.abspath(os.fspath(outdir)))
@@ -266,11 +277,7 @@ def check_target(outdir: str | os.PathLike, *, overwrite: bool = False,
                           "of files (choose a new folder name)")
     if target.parent == target:
         raise OptionError(f"{flag} {shown}: refusing to replace the root folder")
-    for up in target.parents:  # the nearest existing folder above must be one
-        if up.exists():
-            if not up.is_dir():
-                raise OptionError(f"{flag} {shown}: {up} is a file, not a folder")
-            break
+    check_parents(target, f"{flag} {shown}")
     cwd = Path.cwd().resolve()
     if contains(target, cwd):
         raise OptionError(f"{flag} {shown}: refusing to replace the current folder or one "
@@ -349,14 +356,26 @@ def _exchange(a: Path, b: Path) -> bool:
     return fn(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0
 
 
-#: output folders this process has put in place, in order (:func:`committed`)
-_COMMITTED: list[Path] = []
+#: the output folders this process has put in place: how many, and the latest few
+_COMMITS = {"count": 0}
+_COMMITTED: collections.deque[Path] = collections.deque(maxlen=16)
 
 
-def committed() -> tuple[Path, ...]:
-    """The output folders this process has swapped into place so far (an interrupted
-    command says which of its outputs are complete)."""
-    return tuple(_COMMITTED)
+def _committed(outdir: Path) -> None:
+    _COMMITS["count"] += 1
+    _COMMITTED.append(outdir)
+
+
+def commit_count() -> int:
+    """How many output folders this process has swapped into place so far."""
+    return _COMMITS["count"]
+
+
+def committed_since(count: int) -> tuple[Path, ...]:
+    """The output folders put in place after :func:`commit_count` was ``count`` (the
+    latest 16 of them): an interrupted command names its complete outputs."""
+    n = min(_COMMITS["count"] - count, len(_COMMITTED))
+    return tuple(_COMMITTED)[len(_COMMITTED) - n:] if n > 0 else ()
 
 
 def commit_dir(tmp: Path, outdir: Path) -> None:
@@ -366,17 +385,17 @@ def commit_dir(tmp: Path, outdir: Path) -> None:
     with writing(outdir):
         if outdir.exists():
             if _exchange(tmp, outdir):
-                _COMMITTED.append(outdir)
+                _committed(outdir)
                 shutil.rmtree(tmp, ignore_errors=True)  # tmp now holds the previous output
                 return
             old = outdir.parent / f".{outdir.name}.old-{os.getpid()}"
             os.replace(outdir, old)
             os.replace(tmp, outdir)
-            _COMMITTED.append(outdir)
+            _committed(outdir)
             shutil.rmtree(old, ignore_errors=True)
         else:
             os.replace(tmp, outdir)
-            _COMMITTED.append(outdir)
+            _committed(outdir)
 
 
 @contextlib.contextmanager
@@ -396,8 +415,9 @@ def staged(outdir: str | os.PathLike) -> Iterator[Path]:
         raise
 
 
-__all__ = ["LEGEND", "REPORT", "WRITE_ERRNOS", "atomic_file", "atomic_path", "check_target",
-           "commit_dir", "committed", "contains", "foreign_entries", "input_locations",
+__all__ = ["LEGEND", "REPORT", "WRITE_ERRNOS", "atomic_file", "atomic_path", "check_parents",
+           "check_target", "commit_count", "commit_dir", "committed_since", "contains",
+           "foreign_entries", "input_locations",
            "json_bytes", "read_complete_report", "read_report", "report_files",
            "resolve_target", "stage_dir", "staged", "sweep", "write_bytes_atomic",
            "write_error", "write_json_atomic", "writing"]

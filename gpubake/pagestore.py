@@ -165,10 +165,11 @@ def _save(path: Path, arr: np.ndarray) -> None:
     NumPy's ``tofile`` raises one without it)."""
     from numpy.lib import format as npy
 
+    arr = np.ascontiguousarray(arr)  # the header says C order: the bytes follow it
     try:
         with open(path, "wb") as f:
             npy.write_array_header_1_0(f, npy.header_data_from_array_1_0(arr))
-            f.write(memoryview(np.ascontiguousarray(arr)).cast("B"))
+            f.write(memoryview(arr).cast("B"))
     except OSError as exc:
         if exc.filename is None:  # a write's error names no file: this one
             raise OSError(exc.errno, exc.strerror, str(path)) from None

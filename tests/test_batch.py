@@ -324,3 +324,10 @@ def test_dask_scene_payload_carries_the_false_colour_table(tmp_path):
     for name in res["files"]:
         if name.endswith(".png"):
             assert res["files"][name] == local["files"][name], name
+    from gpubake.distributed import _write_output
+
+    table.write_text("{}")  # the client's file again (the report names it, not the copy)
+    _write_output(item, res, overwrite=False)
+    rep = json.loads((Path(item["output"]) / "report.json").read_text())
+    assert rep["options"]["false_color"] == str(table)
+    assert (Path(item["output"]) / "legend.png").is_file()

@@ -398,6 +398,91 @@ def test_batch_report_replaces_its_previous_report_only(tmp_path):
     clean(r.stderr)
 
 
+def test_batch_output_never_holds_another_rows_inputs_or_the_manifest(tmp_path):
+    """Row a's output is the folder of files row b's scene references; another
+    manifest's row writes the manifest's own folder: those rows fail (exit 2 in the
+    report), nothing is deleted, even with --overwrite."""
+    tiny_scene(tmp_path / "a.gltf")
+    textured_gltf_external(tmp_path / "tx")
+    manifest = _manifest(tmp_path, [{"scene": "a.gltf", "output": "tx/res"},
+                                    {"scene": "tx/scene.gltf", "output": "out/b"}])
+    m2 = tmp_path / "m2"
+    m2.mkdir()
+    (m2 / "jobs.json").write_text(json.dumps([{"scene": str(tmp_path / "a.gltf"),
+                                                "output": "."}]))
+    before = snapshot(tmp_path)
+    for jobs, status, bad in ((manifest, ["failed", "ok"], "res"), (m2 / "jobs.json",
+                                                                    ["failed"], "jobs.json")):
+        rep = tmp_path / "rep" / f"{jobs.parent.name}.json"
+        r = cli("batch", jobs, "--overwrite", "--report", rep, *REF)
+        assert r.returncode == 1, r.stderr
+        clean(r.stderr)
+        rows = json.loads(rep.read_text())["scenes"]
+        assert [row["status"] for row in rows] == status, rows
+        assert rows[0]["exit_code"] == 2 and "an input of this batch" in rows[0]["error"]
+        assert bad in rows[0]["error"], rows[0]
+    after = snapshot(tmp_path)
+    assert {k: v for k, v in after.items() if k in before} == before  # all still there
+
+
+@pytest.mark.parametrize("args", [["-o", "ROOT", "--report", "FILE/b.json"], ["-o", "FILE/x"]],
+                         ids=["report-below-a-file", "outroot-below-a-file"])
+def test_batch_paths_below_a_file_fail_before_any_bake(tmp_path, args):
+    scenes = tmp_path / "scenes"
+    tiny_scene(scenes / "a.gltf")
+    f = tmp_path / "afile"
+    f.write_text("x")
+    words = [w.replace("ROOT", str(tmp_path / "root")).replace("FILE", str(f)) for w in args]
+    r = cli("batch", scenes, *words, *REF)
+    assert r.returncode == 2, r.stderr
+    assert "is a file, not a folder" in r.stderr, r.stderr
+    clean(r.stderr)
+    assert not (tmp_path / "root").exists() and f.read_text() == "x"
+
+
+def test_manifest_row_overrides_a_default_under_its_other_name(tmp_path):
+    from gpubake.batch import load_jobs
+    from gpubake.errors import OptionError
+    from gpubake.options import build_options
+
+    tiny_scene(tmp_path / "a.gltf")
+    m = tmp_path / "jobs.json"
+    m.write_text(json.dumps({"defaults": {"formats": "vrml", "layout.atlas_size": 128,
+                                          "no_collision": True},
+                             "scenes": [{"scene": "a.gltf", "output": "o",
+                                         "options": {"format": "gltf", "atlas-size": 64,
+                                                     "collision": True}}]}))
+    (e,) = load_jobs(m, None)
+    o = build_options(e.overrides)
+    assert o.formats == ("gltf",) and o.layout.atlas_size == 64 and o.collision is True
+    m.write_text(json.dumps({"scenes": [{"scene": "a.gltf", "options": {
+        "format": "gltf", "formats": "vrml"}}]}))
+    with pytest.raises(OptionError, match="entry 0: 'format' and 'formats' name the same"):
+        load_jobs(m, None)
+
+
+def test_view_stops_on_sigterm(tmp_path, tiny):
+    out = tmp_path / "out"
+    r = cli("bake", tiny, "-o", out, "--format", "vrml,html", *REF)
+    assert r.returncode == 0, r.stderr
+    env = {k: v for k, v in os.environ.items() if k != "GPUBAKE_DEBUG"}
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    proc = subprocess.Popen([sys.executable, "-m", "gpubake", "view", str(out), "--port", "0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        line = proc.stdout.readline()
+        assert line.startswith("serving"), line
+        proc.send_signal(signal.SIGTERM)
+        rest, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err
+    assert "stopped" in rest, rest
+    clean(err)
+
+
 @pytest.mark.parametrize("rows, message", [
     ([{"scene": "a.glb", "output": "o"}, {"scene": "b.glb", "output": "o/inner"}],
      "lies inside the output"),

@@ -592,7 +592,8 @@ def test_operator_context_settings_are_checked_at_start_not_per_job(tmp_path):
     for extra, shown in ((["--gl", "osmesa", "--device", "0"], "--device"),
                          (["--device", "-3"], "--device"), (["--port", "99999"], "--port"),
                          (["--port", "0"], "--port"),
-                         (["--data-dir", str(afile)], "is a file")):
+                         (["--data-dir", str(afile)], "is a file"),
+                         (["--data-dir", str(afile / "sub")], "is a file, not a folder")):
         with pytest.raises(OptionError, match=shown):
             ServiceConfig.from_args(args(*extra))
     cfg = ServiceConfig.from_args(args("--gl", "egl", "--device", "0", "--allow-reference"))

@@ -370,7 +370,8 @@ def register_serve(sub) -> None:
                     "--insecure-local.")
     p.add_argument("--host", default=os.environ.get("GPUBAKE_HOST", "127.0.0.1"),
                    help="bind address (default 127.0.0.1, or $GPUBAKE_HOST)")
-    p.add_argument("--port", type=int, default=int(os.environ.get("GPUBAKE_PORT", "8000")),
+    # a string default goes through type=int too: a bad $GPUBAKE_PORT is a usage error
+    p.add_argument("--port", type=int, default=os.environ.get("GPUBAKE_PORT", "8000"),
                    help="port (default 8000, or $GPUBAKE_PORT)")
     p.add_argument("--data-dir", default=os.environ.get("GPUBAKE_DATA_DIR", "gpubake-data"),
                    help="jobs database, uploads and results (default ./gpubake-data or "

@@ -15,6 +15,7 @@ import sys
 import traceback
 
 from ..errors import GpubakeError, OutputWriteError
+from ..outdir import commit_count, committed_since
 from . import commands
 
 
@@ -28,7 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Exit codes: 0 ok, 1 internal error or failed batch scenes, 2 bad option or "
                "output folder, 3 unreadable scene file, 4 broken reference, 5 invalid data, "
                "6 no OpenGL context, 7 layout failure, 8 output not writable (disk full), "
-               "130 interrupted.")
+               "130 interrupted (Ctrl-C), 143 terminated (SIGTERM).")
     ap.add_argument("--version", action="version", version=f"gpubake {__version__}")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for register in (commands.register_bake, commands.register_demo, commands.register_view,
@@ -62,19 +63,19 @@ def _stdout_gone() -> int:
     return 141
 
 
-class Terminated(BaseException):
-    """SIGTERM, raised where the command is (as Ctrl-C's KeyboardInterrupt is), so that
-    the staging folder is removed on the way out."""
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the command is: a KeyboardInterrupt (what stops on Ctrl-C
+    stops on it too -- ``view`` says "stopped", a staging folder is removed), told apart
+    at the top (exit 143)."""
 
 
 def _terminate(signum, frame) -> None:
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # once: no second one in the clean-up
     raise Terminated
 
 
 def _interrupted(how: str, before: int) -> str:
-    from ..outdir import committed
-
-    done = committed()[before:]
+    done = committed_since(before)
     if not done:
         return f"gpubake: {how}; the output folder is as it was before this command"
     names = ", ".join(str(p) for p in done[:3]) + (f" and {len(done) - 3} more"
@@ -85,20 +86,18 @@ def _interrupted(how: str, before: int) -> str:
 
 def run(a: argparse.Namespace) -> int:
     """Run a parsed command; every failure becomes a message and an exit code."""
-    from ..outdir import committed
-
-    before = len(committed())
+    before = commit_count()
     try:
         return a.func(a)
     except GpubakeError as exc:
         _say(f"gpubake: error: {exc}")
         return exc.exit_code
-    except KeyboardInterrupt:
-        _say(_interrupted("interrupted", before))
-        return 130
     except Terminated:
         _say(_interrupted("terminated", before))
         return 143
+    except KeyboardInterrupt:
+        _say(_interrupted("interrupted", before))
+        return 130
     except BrokenPipeError:
         return _stdout_gone()
     except OSError as exc:

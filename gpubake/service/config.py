@@ -11,6 +11,7 @@ from typing import Any
 
 from ..errors import GpubakeError, OptionError
 from ..options import OUTPUT_OPTIONS, build_options
+from ..outdir import check_parents
 
 MIN_TOKEN_LENGTH = 16
 
@@ -86,6 +87,7 @@ class ServiceConfig:
         data = Path(a.data_dir)
         if data.exists() and not data.is_dir():
             raise OptionError(f"--data-dir {a.data_dir}: is a file, not a folder")
+        check_parents(data, f"--data-dir {a.data_dir}")
         root = None
         if a.input_root:
             root = Path(a.input_root).resolve()
