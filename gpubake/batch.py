@@ -42,6 +42,7 @@ from .errors import GpubakeError, OptionError
 from .exchange.preflight import preflight
 from .options import OUTPUT_OPTIONS, BakeOptions, build_options, input_paths, merge_values
 from .outdir import (
+    check_folder,
     check_parents,
     check_target,
     contains,
@@ -95,11 +96,8 @@ class BatchEntry:
 def load_jobs(jobs: str | os.PathLike, out_root: str | os.PathLike | None) -> list[BatchEntry]:
     """Entries of a folder of scenes or a JSON/CSV manifest (see module docstring)."""
     jobs = Path(jobs)
-    if out_root is not None and Path(out_root).exists() and not Path(out_root).is_dir():
-        raise OptionError(f"-o {out_root}: is a file, not a folder (OUTROOT holds one "
-                          "output folder per scene)")
     if out_root is not None:
-        check_parents(out_root, f"-o {out_root}")
+        check_folder(out_root, f"-o {out_root}", " (OUTROOT holds one output folder per scene)")
     if jobs.is_dir():
         if out_root is None:
             raise OptionError("batch over a folder needs -o OUTROOT (one subfolder per scene)")
@@ -253,7 +251,7 @@ def check_report_path(path: str | os.PathLike, entries: list[BatchEntry], *,
                           f"report; refusing to replace it ({hint}, or pass --overwrite)")
     for e in entries:
         out = resolve_target(e.output)
-        if any(contains(out, loc) for loc in input_locations(p)):
+        if any(contains(out, loc) for loc in here):
             raise OptionError(f"batch report {path}: lies inside the output {e.output} of "
                               f"{e.scene}, which its bake replaces; {hint}")
     return p

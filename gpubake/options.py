@@ -571,8 +571,7 @@ def build_options(values: Mapping[str, Any] | None = None, *, base: BakeOptions 
     allowed = set(SPEC) if allow is None else set(allow)
     flat = base._values()
     given: set[str] = set()
-    raw_of: dict[str, str] = {}
-    for raw, value in values.items():
+    for raw, value in merge_values(values).items():  # (one option named twice: refused)
         key = str(raw).strip().replace("-", "_").lstrip("_")
         name = normalise_name(raw)
         spec = SPEC.get(name)
@@ -583,10 +582,6 @@ def build_options(values: Mapping[str, Any] | None = None, *, base: BakeOptions 
         if spec is None or name not in allowed:
             known = ", ".join(sorted(allowed))
             raise OptionError(f"unknown option {_plain(str(raw))}; known: {known}")
-        if name in raw_of:
-            raise OptionError(f"{_plain(raw_of[name])} and {_plain(str(raw))} name the same "
-                              "option; give it once")
-        raw_of[name] = str(raw)
         label = _label(spec, style)
         v = convert(spec, value, label)
         if key in ("no_collision", "no_texture_density", "no_texture_align"):

@@ -245,6 +245,16 @@ def input_locations(f: str | os.PathLike) -> set[Path]:
     return {ab, Path(os.path.realpath(ab.parent)) / ab.name, Path(os.path.realpath(ab))}
 
 
+def check_folder(path: str | os.PathLike, label: str, why: str = "") -> None:
+    """Refuse (exit 2) a folder path that is a file or lies below one (the nearest
+    existing folder above it is a file). label: how the message names the path
+    (``-o out``); why: appended to the message when the path itself is a file."""
+    p = Path(os.path.abspath(os.fspath(path)))
+    if p.exists() and not p.is_dir():
+        raise OptionError(f"{label}: is a file, not a folder{why}")
+    check_parents(p, label)
+
+
 def check_parents(path: str | os.PathLike, label: str) -> None:
     """Refuse (exit 2) a path that cannot be made: the nearest existing folder above it
     is a file. label: how the message names the path (``-o out``)."""
@@ -272,12 +282,10 @@ def check_target(outdir: str | os.PathLike, *, overwrite: bool = False,
     """
     target = resolve_target(outdir)
     shown = os.fspath(outdir)
-    if target.exists() and not target.is_dir():
-        raise OptionError(f"{flag} {shown}: is a file, not a folder; gpubake writes a folder "
-                          "of files (choose a new folder name)")
+    check_folder(target, f"{flag} {shown}",
+                 "; gpubake writes a folder of files (choose a new folder name)")
     if target.parent == target:
         raise OptionError(f"{flag} {shown}: refusing to replace the root folder")
-    check_parents(target, f"{flag} {shown}")
     cwd = Path.cwd().resolve()
     if contains(target, cwd):
         raise OptionError(f"{flag} {shown}: refusing to replace the current folder or one "
@@ -415,9 +423,9 @@ def staged(outdir: str | os.PathLike) -> Iterator[Path]:
         raise
 
 
-__all__ = ["LEGEND", "REPORT", "WRITE_ERRNOS", "atomic_file", "atomic_path", "check_parents",
-           "check_target", "commit_count", "commit_dir", "committed_since", "contains",
-           "foreign_entries", "input_locations",
+__all__ = ["LEGEND", "REPORT", "WRITE_ERRNOS", "atomic_file", "atomic_path", "check_folder",
+           "check_parents", "check_target", "commit_count", "commit_dir", "committed_since",
+           "contains", "foreign_entries", "input_locations",
            "json_bytes", "read_complete_report", "read_report", "report_files",
            "resolve_target", "stage_dir", "staged", "sweep", "write_bytes_atomic",
            "write_error", "write_json_atomic", "writing"]

@@ -11,7 +11,7 @@ from typing import Any
 
 from ..errors import GpubakeError, OptionError
 from ..options import OUTPUT_OPTIONS, build_options
-from ..outdir import check_parents
+from ..outdir import check_folder
 
 MIN_TOKEN_LENGTH = 16
 
@@ -84,10 +84,7 @@ class ServiceConfig:
             raise OptionError(f"--port must be in 1..65535, got {a.port}")
         # the operator's context settings, checked once here instead of failing every job
         build_options({"gl": a.gl_backend, "device": a.device}, style="cli")
-        data = Path(a.data_dir)
-        if data.exists() and not data.is_dir():
-            raise OptionError(f"--data-dir {a.data_dir}: is a file, not a folder")
-        check_parents(data, f"--data-dir {a.data_dir}")
+        check_folder(a.data_dir, f"--data-dir {a.data_dir}")
         root = None
         if a.input_root:
             root = Path(a.input_root).resolve()
