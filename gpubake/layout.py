@@ -26,10 +26,8 @@
 from __future__ import annotations
 
 import concurrent.futures as cf
-import contextlib
 import multiprocessing as mp
 import os
-import sys
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -39,7 +37,7 @@ from .errors import LayoutError
 from .graph import components as _components
 from .graph import scatter_reduce as _scatter
 from .graph import weld as _weld
-from .procs import die_with_parent
+from .procs import die_with_parent, main_not_reimported
 from .stages import FaceData, Layout, Scene, draw_groups
 from .threads import ordered_map, thread_count
 
@@ -160,24 +158,8 @@ def _run_xatlas(jobs: list[tuple[np.ndarray, float]], opts: LayoutOptions,
     # spawn, not fork: the parent has threads (OpenImageIO's pool, a previous pool's
     # feeder after a crash), and a forked child can inherit one of their locks held
     ctx = mp.get_context("spawn")
-    with _spawnable_main():
+    with main_not_reimported():  # the caller's script is not run again in them
         return _run_pools(jobs, opts, warnings, names, ctx, workers)
-
-
-@contextlib.contextmanager
-def _spawnable_main():
-    """Spawned workers re-import the parent's __main__ by its file; a script read from
-    stdin (``python - < script``) has none: hide the name while the pools run."""
-    main = sys.modules.get("__main__")
-    path = getattr(main, "__file__", None)
-    hide = path is not None and not os.path.isfile(path)
-    if hide:
-        del main.__file__
-    try:
-        yield
-    finally:
-        if hide:
-            main.__file__ = path
 
 
 def _run_pools(jobs, opts, warnings, names, ctx, workers, fn=None):

@@ -248,3 +248,73 @@ def test_objects_on_threads_give_the_same_layout(room_path):
             assert a.dtype == b.dtype and np.array_equal(a, b), f.name
         else:
             assert a == b, f.name
+
+
+# a user's script as it would be written, without an ``if __name__ == "__main__":`` guard:
+# every run of its top level leaves a line in the marker file
+UNGUARDED = """
+import os, sys
+with open(sys.argv[1], "a") as f:
+    f.write(f"{os.getpid()}\\n")
+from gpubake.exchange.gltf import load_gltf
+from gpubake.layout import LayoutOptions, make_charts
+scene = load_gltf(sys.argv[2])
+charts = make_charts(scene, LayoutOptions(workers=2))
+print("warnings:", charts.warnings)
+"""
+
+
+@pytest.mark.parametrize("how", ["file", "module"])
+def test_spawned_helpers_do_not_run_the_callers_script_again(tmp_path, how):
+    """xatlas runs in spawned helpers, and spawn imports the parent's main script again in
+    each of them: a script without a main guard ran its own statements (side effects
+    included) once per helper, the helpers died, and every mesh was box-projected. Run as
+    ``python script.py`` (main by file) and ``python -m module`` (main by name)."""
+    import subprocess
+    import sys
+
+    from conftest import ROOM
+
+    (tmp_path / "user_script.py").write_text(UNGUARDED)
+    marker = tmp_path / "ran.txt"
+    cmd = ["user_script.py"] if how == "file" else ["-m", "user_script"]
+    r = subprocess.run([sys.executable, *cmd, str(marker), str(ROOM)], capture_output=True,
+                       text=True, timeout=300, cwd=tmp_path,
+                       env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    assert r.returncode == 0, r.stderr
+    assert "Traceback" not in r.stderr and "bootstrapping" not in r.stderr, r.stderr
+    assert "box projection" not in r.stdout, r.stdout  # xatlas unwrapped every mesh
+    assert len(marker.read_text().splitlines()) == 1  # the script ran once, not per helper
+
+
+def test_main_not_reimported_hides_and_restores_main():
+    """Inside the block ``__main__`` has neither ``__file__`` nor ``__spec__`` (what spawn
+    reads to import it again); nested and concurrent blocks restore them once, at the
+    last exit, as they were."""
+    import sys
+    import threading
+
+    from gpubake.procs import main_not_reimported
+
+    main = sys.modules["__main__"]
+    before = (getattr(main, "__file__", None), getattr(main, "__spec__", None))
+    inside = threading.Event()
+    leave = threading.Event()
+
+    def other():
+        with main_not_reimported():
+            inside.set()
+            leave.wait(10)
+
+    t = threading.Thread(target=other)
+    with main_not_reimported():
+        assert not hasattr(main, "__file__") and main.__spec__ is None
+        t.start()
+        assert inside.wait(10)
+        with main_not_reimported():
+            assert not hasattr(main, "__file__")
+    # the other thread's block is still open: still hidden
+    assert not hasattr(main, "__file__") and main.__spec__ is None
+    leave.set()
+    t.join(10)
+    assert (getattr(main, "__file__", None), getattr(main, "__spec__", None)) == before

@@ -663,3 +663,36 @@ def test_restart_with_queued_and_running_jobs(tmp_path, root, gl_ctx):
         assert (state, attempts, mode) == ("queued", 0, "wal")
     finally:
         srv.stop(signal.SIGKILL)
+
+
+def test_workers_are_spawned_without_the_serving_script(tmp_path):
+    """Bake workers are spawned: ``__main__`` is hidden while one starts, so a script that
+    serves without an ``if __name__ == "__main__":`` guard is not run again in it (its
+    second run would start another service in the worker)."""
+    from gpubake.service.config import ServiceConfig
+    from gpubake.service.db import JobStore
+    from gpubake.service.worker import WorkerPool
+
+    seen = []
+
+    class Proc:
+        pid = 12345
+
+        def __init__(self, **kw):
+            self.kw = kw
+
+        def start(self):
+            main = sys.modules["__main__"]
+            seen.append((hasattr(main, "__file__"), getattr(main, "__spec__", None)))
+
+    class Ctx:
+        Process = Proc
+
+    cfg = ServiceConfig(data_dir=tmp_path, workers=1)
+    pool = WorkerPool(cfg, JobStore(cfg.db_path))
+    pool._ctx = Ctx()
+    main = sys.modules["__main__"]
+    before = (hasattr(main, "__file__"), getattr(main, "__spec__", None))
+    pool._spawn(0)
+    assert seen == [(False, None)]
+    assert (hasattr(main, "__file__"), getattr(main, "__spec__", None)) == before

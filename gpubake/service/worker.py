@@ -32,7 +32,7 @@ import zipfile
 from pathlib import Path, PurePosixPath
 
 from ..errors import GpubakeError, OutputWriteError
-from ..procs import die_with_parent
+from ..procs import die_with_parent, main_not_reimported
 from .config import LimitError, ServiceConfig, job_options
 from .db import JobStore
 
@@ -359,7 +359,8 @@ class WorkerPool:
     def _spawn(self, slot: int) -> None:
         p = self._ctx.Process(target=worker_main, args=(self._cfg_dict, slot, os.getpid()),
                               name=f"gpubake-worker-{slot}", daemon=False)
-        p.start()
+        with main_not_reimported():  # a serving script is not run again in the worker
+            p.start()
         self.store.worker_started(slot, p.pid)
         self._procs[slot] = p
         self._started[slot] = time.monotonic()
