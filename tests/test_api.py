@@ -304,8 +304,9 @@ def readme_example() -> str:
 def test_readme_example_runs(tmp_path, gl_ctx):
     code = readme_example()
     assert 10 <= len(code.strip().splitlines()) <= 25
-    # run as a script file without a __main__ guard, as a user would copy it: the
-    # layout's spawned xatlas helpers must not run it again (box projection fallback)
+    # run as a script file without a __main__ guard, as a user would copy it (its one
+    # planar mesh needs no xatlas helper; a script whose meshes do is run by
+    # tests/test_layout.py's test_spawned_helpers_do_not_run_the_callers_script_again)
     (tmp_path / "example.py").write_text(code)
     r = subprocess.run([sys.executable, "example.py"], capture_output=True, text=True,
                        timeout=300, cwd=tmp_path)
