@@ -10,10 +10,7 @@ folder") and the same report. The names are re-exported by ``gpubake`` itself
 
 from __future__ import annotations
 
-import contextlib
 import os
-import sys
-from collections.abc import Iterator
 from typing import Any
 
 from .options import build_options
@@ -44,31 +41,7 @@ def bake(scene: str | os.PathLike | _Scene, outdir: str | os.PathLike, *,
     opts = build_options(options, style="name")
     if not isinstance(scene, (str, os.PathLike, _Scene)):
         raise TypeError(f"scene must be a path or a gpubake.Scene, not {type(scene).__name__}")
-    with _main_hidden():
-        return _bake(scene, outdir, opts, overwrite=overwrite, progress=progress)
-
-
-@contextlib.contextmanager
-def _main_hidden() -> Iterator[None]:
-    """The layout's xatlas helpers are spawned processes, and a spawned process first
-    re-runs the parent's ``__main__`` (by its file, or its module under ``python -m``):
-    a script calling :func:`bake` at its top level, without an
-    ``if __name__ == "__main__":`` guard, would bake again in every helper (which
-    fails, and the layout falls back to box projection). The helpers need nothing of
-    the caller's script: it is hidden from them while the bake runs."""
-    main = sys.modules.get("__main__")
-    saved = {a: getattr(main, a) for a in ("__file__", "__spec__")
-             if main is not None and getattr(main, a, None) is not None}
-    for a in saved:
-        if a == "__file__":
-            del main.__file__
-        else:
-            main.__spec__ = None
-    try:
-        yield
-    finally:
-        for a, v in saved.items():
-            setattr(main, a, v)
+    return _bake(scene, outdir, opts, overwrite=overwrite, progress=progress)
 
 
 __all__ = ["bake"]

@@ -33,17 +33,40 @@ def die_with_parent(parent_pid: int) -> None:
         os._exit(0)
 
 
-_MISSING = object()
-_main_lock = threading.Lock()
-_main_users = 0
-_main_saved: tuple = ()
+_hiding = threading.local()  # per thread: how deep in main_not_reimported blocks
+_patch_lock = threading.Lock()
+_patched = False
+
+
+def _install_preparation_filter() -> None:
+    """Wrap ``multiprocessing.spawn.get_preparation_data`` (what a spawning parent sends
+    its child before the target: paths, and how to import ``__main__`` again) so that,
+    for processes started by a thread inside :func:`main_not_reimported`, it leaves out
+    the two entries that make the child import the parent's main script. Other threads'
+    processes get the data unchanged. Installed once."""
+    global _patched
+    import multiprocessing.spawn as spawn
+
+    with _patch_lock:
+        if _patched:
+            return
+        original = spawn.get_preparation_data
+
+        def get_preparation_data(name, _original=original):
+            data = _original(name)
+            if getattr(_hiding, "depth", 0):
+                data.pop("init_main_from_path", None)
+                data.pop("init_main_from_name", None)
+            return data
+
+        spawn.get_preparation_data = get_preparation_data
+        _patched = True
 
 
 @contextlib.contextmanager
 def main_not_reimported() -> Iterator[None]:
-    """While helpers are spawned in this block, the parent's ``__main__`` shows neither
-    ``__file__`` nor ``__spec__``, so ``multiprocessing``'s spawn does not import it
-    again in them.
+    """Processes spawned by this thread inside the block do not import the parent's
+    ``__main__`` again.
 
     Spawn runs the main script's top level once more in every helper (as
     ``__mp_main__``). A user's script that calls gpubake without an
@@ -51,34 +74,14 @@ def main_not_reimported() -> Iterator[None]:
     its side effects included, and the helpers then died ("An attempt has been made to
     start a new process before the current process has finished its bootstrapping
     phase"), so every mesh fell back to box projection. gpubake's helpers need nothing
-    from ``__main__``: their functions live in gpubake's modules. A script read from
-    stdin (no file to import) is covered the same way. Nested and concurrent blocks
-    (bakes on several threads) share one hiding: the attributes come back when the last
-    block ends.
+    from ``__main__``: their functions live in gpubake's modules. Nothing of
+    ``__main__`` itself changes, and processes other threads start meanwhile (the
+    application's own spawn pools, whose functions may live in ``__main__``) import it
+    as usual. Blocks nest.
     """
-    global _main_users, _main_saved
-    with _main_lock:
-        if _main_users == 0:
-            main = sys.modules.get("__main__")
-            saved = ()
-            if main is not None:
-                saved = (main, getattr(main, "__file__", _MISSING),
-                         getattr(main, "__spec__", _MISSING))
-                if saved[1] is not _MISSING:
-                    del main.__file__
-                if saved[2] is not _MISSING:
-                    main.__spec__ = None
-            _main_saved = saved
-        _main_users += 1
+    _install_preparation_filter()
+    _hiding.depth = getattr(_hiding, "depth", 0) + 1
     try:
         yield
     finally:
-        with _main_lock:
-            _main_users -= 1
-            if _main_users == 0 and _main_saved:
-                main, path, spec = _main_saved
-                if path is not _MISSING:
-                    main.__file__ = path
-                if spec is not _MISSING:
-                    main.__spec__ = spec
-                _main_saved = ()
+        _hiding.depth -= 1

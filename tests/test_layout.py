@@ -287,34 +287,68 @@ def test_spawned_helpers_do_not_run_the_callers_script_again(tmp_path, how):
     assert len(marker.read_text().splitlines()) == 1  # the script ran once, not per helper
 
 
-def test_main_not_reimported_hides_and_restores_main():
-    """Inside the block ``__main__`` has neither ``__file__`` nor ``__spec__`` (what spawn
-    reads to import it again); nested and concurrent blocks restore them once, at the
-    last exit, as they were."""
+OTHER_THREAD = """
+import sys, threading, concurrent.futures as cf, multiprocessing as mp
+from gpubake.procs import main_not_reimported
+
+def square(x):  # a function of the application's own script, run in its own helpers
+    return x * x
+
+with open(sys.argv[1], "a") as f:
+    f.write("ran\\n")
+if __name__ == "__main__":
+    inside, leave = threading.Event(), threading.Event()
+    def gpubake_thread():
+        with main_not_reimported():
+            inside.set()
+            leave.wait(60)
+    t = threading.Thread(target=gpubake_thread)
+    t.start()
+    inside.wait(60)
+    # while another thread is inside the block, this thread's helpers still import
+    # __main__ (square lives there), and __main__ keeps its file
+    with cf.ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
+        got = pool.submit(square, 7).result(timeout=60)
+    print(got, hasattr(sys.modules["__main__"], "__file__"))
+    leave.set()
+    t.join()
+"""
+
+
+def test_main_not_reimported_is_per_thread(tmp_path):
+    """The block changes nothing of ``__main__`` and concerns only the processes its own
+    thread starts: an application's spawn pool on another thread meanwhile still runs
+    functions of the application's script (which its helpers import again: the marker
+    gets a line per process)."""
+    import subprocess
     import sys
-    import threading
+
+    (tmp_path / "app.py").write_text(OTHER_THREAD)
+    marker = tmp_path / "ran.txt"
+    r = subprocess.run([sys.executable, "app.py", str(marker)], capture_output=True,
+                       text=True, timeout=120, cwd=tmp_path,
+                       env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["49", "True"], r.stdout + r.stderr
+    assert len(marker.read_text().splitlines()) == 2  # the app, and its own helper
+
+
+def test_main_not_reimported_filters_only_inside_the_block():
+    """Inside the block (nested too) the spawn preparation data of this thread's
+    processes has no way to import ``__main__``; outside it, the data is the stdlib's."""
+    import multiprocessing.spawn as spawn
+    import sys
 
     from gpubake.procs import main_not_reimported
 
     main = sys.modules["__main__"]
+    keys = ("init_main_from_path", "init_main_from_name")
     before = (getattr(main, "__file__", None), getattr(main, "__spec__", None))
-    inside = threading.Event()
-    leave = threading.Event()
-
-    def other():
-        with main_not_reimported():
-            inside.set()
-            leave.wait(10)
-
-    t = threading.Thread(target=other)
     with main_not_reimported():
-        assert not hasattr(main, "__file__") and main.__spec__ is None
-        t.start()
-        assert inside.wait(10)
         with main_not_reimported():
-            assert not hasattr(main, "__file__")
-    # the other thread's block is still open: still hidden
-    assert not hasattr(main, "__file__") and main.__spec__ is None
-    leave.set()
-    t.join(10)
-    assert (getattr(main, "__file__", None), getattr(main, "__spec__", None)) == before
+            assert not set(keys) & set(spawn.get_preparation_data("x"))
+        assert not set(keys) & set(spawn.get_preparation_data("x"))
+        assert (getattr(main, "__file__", None), getattr(main, "__spec__", None)) == before
+    outside = spawn.get_preparation_data("x")
+    if getattr(main, "__file__", None) or getattr(main, "__spec__", None):
+        assert set(keys) & set(outside)  # pytest's own __main__ is named again

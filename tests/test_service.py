@@ -666,9 +666,11 @@ def test_restart_with_queued_and_running_jobs(tmp_path, root, gl_ctx):
 
 
 def test_workers_are_spawned_without_the_serving_script(tmp_path):
-    """Bake workers are spawned: ``__main__`` is hidden while one starts, so a script that
-    serves without an ``if __name__ == "__main__":`` guard is not run again in it (its
+    """Bake workers are spawned inside ``procs.main_not_reimported``, so a script that
+    serves without an ``if __name__ == "__main__":`` guard is not run again in them (its
     second run would start another service in the worker)."""
+    import multiprocessing.spawn as spawn
+
     from gpubake.service.config import ServiceConfig
     from gpubake.service.db import JobStore
     from gpubake.service.worker import WorkerPool
@@ -682,8 +684,7 @@ def test_workers_are_spawned_without_the_serving_script(tmp_path):
             self.kw = kw
 
         def start(self):
-            main = sys.modules["__main__"]
-            seen.append((hasattr(main, "__file__"), getattr(main, "__spec__", None)))
+            seen.append(sorted(spawn.get_preparation_data("w")))
 
     class Ctx:
         Process = Proc
@@ -691,8 +692,6 @@ def test_workers_are_spawned_without_the_serving_script(tmp_path):
     cfg = ServiceConfig(data_dir=tmp_path, workers=1)
     pool = WorkerPool(cfg, JobStore(cfg.db_path))
     pool._ctx = Ctx()
-    main = sys.modules["__main__"]
-    before = (hasattr(main, "__file__"), getattr(main, "__spec__", None))
     pool._spawn(0)
-    assert seen == [(False, None)]
-    assert (hasattr(main, "__file__"), getattr(main, "__spec__", None)) == before
+    assert len(seen) == 1
+    assert not {"init_main_from_path", "init_main_from_name"} & set(seen[0])
