@@ -13,7 +13,7 @@ from __future__ import annotations
 import os
 from typing import Any
 
-from .options import build_options
+from .options import Spec, build_options, convert
 from .pipeline import bake as _bake
 from .stages import ProgressFn
 from .stages import Scene as _Scene
@@ -39,9 +39,18 @@ def bake(scene: str | os.PathLike | _Scene, outdir: str | os.PathLike, *,
     with them (README, "Exit codes").
     """
     opts = build_options(options, style="name")
+    # a switch like the options' (overwrite="no" is False, not a truthy string), checked
+    # before any work: it decides whether a folder of the user's files may be replaced
+    overwrite = convert(_OVERWRITE, overwrite, "overwrite")
     if not isinstance(scene, (str, os.PathLike, _Scene)):
         raise TypeError(f"scene must be a path or a gpubake.Scene, not {type(scene).__name__}")
-    return _bake(scene, outdir, opts, overwrite=overwrite, progress=progress)
+    if not isinstance(outdir, (str, os.PathLike)):
+        raise TypeError(f"outdir must be a path, not {type(outdir).__name__}")
+    return _bake(scene, outdir, opts, overwrite=overwrite, progress=progress,
+                 flags=("outdir", "overwrite=True"))
+
+
+_OVERWRITE = Spec("overwrite", "bool", False, "replace a folder of files gpubake did not write")
 
 
 __all__ = ["bake"]

@@ -60,6 +60,10 @@ class LayoutOptions:
     align_min_texels: float = 1024.0
     xatlas_timeout_s: float = 60.0
     workers: int = 0  # 0 = os.cpu_count()
+    # refuse a layout of more pages than this (0: no limit): a scene in millimetres asks
+    # for 10^6 times the texels of the same scene in metres, and would otherwise unwrap
+    # and split charts for hours before baking tens of thousands of pages
+    max_pages: int = 1000
 
 
 def _tri_area3(p: np.ndarray) -> np.ndarray:
@@ -96,6 +100,62 @@ def triangle_density(scene: Scene, opts: LayoutOptions, a3: np.ndarray | None = 
         apx = _tri_area2(scene.uv0[sel]) * (w * h)
         dens[sel] = np.maximum(base, np.sqrt(apx / a3[sel]))
     return dens
+
+
+def _too_many_pages(opts: LayoutOptions, pages: str, detail: str) -> LayoutError:
+    return LayoutError(
+        f"the layout needs {pages} pages of {opts.atlas_size}x{opts.atlas_size} texels, more "
+        f"than --max-pages {opts.max_pages}{detail}. Scene units are metres (glTF): a scene "
+        "written in millimetres or centimetres must be scaled first; otherwise raise "
+        "--texel-size, --atlas-size or --max-pages (0: no limit)")
+
+
+def texel_need(scene: Scene, opts: LayoutOptions, a3: np.ndarray, dens: np.ndarray
+               ) -> np.ndarray:
+    """(T,) float64: texels each triangle takes at least in the layout (one side), as
+    :func:`check_texel_need` explains. a3: (T,) areas (m^2), dens: (T,) densities."""
+    from .pack import max_content_size
+
+    usable = max(1.0, float(max_content_size(opts.atlas_size, opts.padding, opts.align)) - 1)
+    p = scene.positions
+    edge = np.sqrt(np.max([((p[:, i] - p[:, (i + 1) % 3]) ** 2).sum(axis=1)
+                           for i in range(3)], axis=0))
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        d = np.minimum(dens, usable / edge)  # the capped density's lower bound
+        return a3 * d * d
+
+
+def check_texel_need(scene: Scene, opts: LayoutOptions, a3: np.ndarray, dens: np.ndarray
+                     ) -> None:
+    """Refuse, before any unwrapping, a scene whose surfaces need more than
+    ``opts.max_pages`` pages: a lower bound of the texels the layout will take, so a
+    scene refused here could not have been laid out within the limit.
+
+    Each triangle takes at least its area times its density squared (charts, gutters
+    and second sides only add to it), except where a single face larger than a page has
+    its density capped (:func:`split_charts`): its box's longest side is then scaled to
+    the page's usable size ``m``, and since that side is at most the face's longest
+    edge ``e`` times the density, the capped density is at least ``m / e``.
+    a3: (T,) triangle areas (m^2), dens: (T,) their densities (texels per metre).
+    Raises :class:`LayoutError` naming the mesh that needs the most."""
+    if opts.max_pages <= 0 or not a3.size:
+        return
+    need = texel_need(scene, opts, a3, dens)
+    total = float(need.sum())
+    page = float(opts.atlas_size) ** 2
+    if total <= opts.max_pages * page:  # NaN and inf (coordinates ~1e19 m and more) fail
+        return
+    per_mesh = [float(need[m.first_triangle:m.first_triangle + m.triangle_count].sum())
+                for m in scene.meshes]
+    detail = ""
+    if per_mesh:
+        info = scene.meshes[int(np.argmax(np.nan_to_num(np.array(per_mesh), nan=np.inf)))]
+        sl = slice(info.first_triangle, info.first_triangle + info.triangle_count)
+        detail = (f" (most: mesh {info.name!r}, {float(a3[sl].sum()):.4g} m^2 at up to "
+                  f"{float(dens[sl].max()):.4g} texels per metre)")
+    n = total / page
+    shown = f"at least {n:,.0f}" if n < 1e9 else f"at least {n:.3g}" if n < np.inf else "more"
+    raise _too_many_pages(opts, shown, detail)
 
 
 def _xatlas_job(args: tuple[np.ndarray, float]) -> tuple[np.ndarray, np.ndarray]:
@@ -438,6 +498,7 @@ def make_charts(scene: Scene, opts: LayoutOptions) -> Charts:
     warnings: list[str] = []
     a3 = _tri_area3(scene.positions)
     dens_t = triangle_density(scene, opts, a3)
+    check_texel_need(scene, opts, a3, dens_t)
     from .pack import max_content_size
 
     limit = max_content_size(opts.atlas_size, opts.padding, opts.align)
@@ -737,6 +798,8 @@ def pack_charts(scene: Scene, charts: Charts, opts: LayoutOptions,
 
     reps = np.nonzero(is_rep)[0]
     packing = pack_rects(cw[reps], ch[reps], opts.atlas_size, opts.padding, opts.align)
+    if 0 < opts.max_pages < len(packing.page_sizes):
+        raise _too_many_pages(opts, f"{len(packing.page_sizes):,}", "")
     slot = np.zeros(n, np.int64)
     slot[reps] = np.arange(reps.size)
     s = slot[rep]

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextvars
 import math
+import os
 from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
@@ -96,6 +97,9 @@ SPECS: tuple[Spec, ...] = (
     Spec("texture_align", "bool", True, "do not lay textured planar surfaces out on their "
          "texture's own texel grid (resample the texture instead)",
          cli="--no-texture-align", negate=True),
+    Spec("max_pages", "int", 1000, "refuse, before any work, a layout of more than N "
+         "atlas pages (default 1000; 0: no limit): a scene in millimetres needs a million "
+         "times the texels", lo=0, hi=1 << 24, runtime=True, metavar="N"),
     Spec("up", "str", "y", "the scene's up axis: y (glTF 2.0; default) or z (a +Z up scene "
          "is turned once when loaded, (x, y, z) -> (x, z, -y): every output, the viewpoint "
          "and the report's bounds are +Y up)", choices=UP_AXES),
@@ -268,7 +272,7 @@ class BakeOptions:
         d = self.to_dict()
         for k in RUNTIME:
             d.pop(_FIELD.get(k, k), None)
-        for k in ("workers", "xatlas_timeout_s"):
+        for k in ("workers", "xatlas_timeout_s", "max_pages"):
             d["layout"].pop(k, None)
         return d
 
@@ -288,7 +292,7 @@ class BakeOptions:
 
 def _get(opts: BakeOptions, name: str) -> Any:
     if name in ("atlas_size", "texel_size", "padding", "align", "texture_density",
-                "texture_align"):
+                "texture_align", "max_pages"):
         return getattr(opts.layout, name)
     if name == "max_error":
         return opts.minimise.max_error
@@ -364,6 +368,12 @@ def _in_range(spec: Spec, v: float | int, label: str) -> None:
         raise OptionError(f"{label} must be {want}, got {_plain(v)}")
 
 
+def _numpy_bool(value: Any) -> bool:
+    """Whether ``value`` is a NumPy boolean scalar (without importing NumPy)."""
+    dtype = getattr(value, "dtype", None)
+    return getattr(dtype, "kind", None) == "b" and getattr(value, "shape", None) == ()
+
+
 def convert(spec: Spec, value: Any, label: str) -> Any:
     """``value`` (typed, or text from a CSV cell / command line) as the option's kind."""
     if spec.optional and (value is None or (isinstance(value, str) and value.strip().lower()
@@ -373,6 +383,8 @@ def convert(spec: Spec, value: Any, label: str) -> Any:
     if kind == "bool":
         if isinstance(value, bool):
             return value
+        if _numpy_bool(value):  # numpy.True_ (a comparison's result), as numbers take int64
+            return bool(value)
         if isinstance(value, str) and value.strip().lower() in _TRUE | _FALSE:
             return value.strip().lower() in _TRUE
         if isinstance(value, int) and value in (0, 1):
@@ -401,6 +413,8 @@ def convert(spec: Spec, value: Any, label: str) -> Any:
             raise OptionError(f"{label}: unknown format {shown}; choose from "
                               f"{', '.join(FORMATS)}")
         return tuple(dict.fromkeys(items))
+    if spec.choices is None and isinstance(value, os.PathLike):
+        value = os.fspath(value)  # a file or folder option given as a pathlib.Path
     if not isinstance(value, str):
         raise OptionError(f"{label}: expected a string, got {_plain(value)}")
     if spec.choices is not None:
@@ -604,7 +618,7 @@ def _assemble(base: BakeOptions, flat: dict[str, Any], style: str) -> BakeOption
     layout = replace(base.layout, atlas_size=flat["atlas_size"], texel_size=flat["texel_size"],
                      padding=flat["padding"], align=flat["align"],
                      texture_density=flat["texture_density"],
-                     texture_align=flat["texture_align"])
+                     texture_align=flat["texture_align"], max_pages=flat["max_pages"])
     minimise = replace(base.minimise, max_error=flat["max_error"])
     params = {n: flat[n] for n in TONEMAP_PARAMS if flat[n] != SPEC[n].default}
     token = _STYLE.set(style)

@@ -8,7 +8,7 @@ Rules (README, "Output folder"):
 * Never, even with ``overwrite``: a folder that contains the input scene or a file
   it references (or another protected path), the current folder or one above it, a
   mount point, or a path that is a file.
-* A bake writes into ``.NAME.partial-PID`` beside the output and swaps it into place
+* A bake writes into ``.NAME.partial-PID-TAG`` beside the output and swaps it into place
   when complete (one atomic step where the kernel can exchange two folders); a
   failure or Ctrl-C removes it and leaves the previous output as it was.
   Leftovers of dead processes are swept when a staging folder is made (and by
@@ -27,10 +27,12 @@ import collections
 import contextlib
 import ctypes
 import errno
+import glob
 import gzip as _gzip
 import hashlib
 import json
 import os
+import secrets
 import shutil
 import tempfile
 from collections.abc import Iterable, Iterator
@@ -274,11 +276,14 @@ def resolve_target(outdir: str | os.PathLike) -> Path:
 
 
 def check_target(outdir: str | os.PathLike, *, overwrite: bool = False,
-                 protect: Iterable[str | os.PathLike] = (), flag: str = "-o") -> Path:
+                 protect: Iterable[str | os.PathLike] = (), flag: str = "-o",
+                 overwrite_flag: str = "--overwrite") -> Path:
     """Refuse an output path that would lose a user's file; returns the resolved path.
 
     protect: files the output folder must never contain (the input scene and every file
-    it references, a false-colour table). Raises :class:`OptionError` (exit 2).
+    it references, a false-colour table). flag, overwrite_flag: how the caller's front
+    end names the output and the overwrite switch in messages (``outdir`` and
+    ``overwrite=True`` for the Python API). Raises :class:`OptionError` (exit 2).
     """
     target = resolve_target(outdir)
     shown = os.fspath(outdir)
@@ -289,7 +294,7 @@ def check_target(outdir: str | os.PathLike, *, overwrite: bool = False,
     cwd = Path.cwd().resolve()
     if contains(target, cwd):
         raise OptionError(f"{flag} {shown}: refusing to replace the current folder or one "
-                          "above it; choose a new folder, e.g. -o out")
+                          f"above it; choose a new folder, e.g. {flag} out")
     home = Path.home().resolve() if os.environ.get("HOME") else None
     if home is not None and contains(target, home):
         raise OptionError(f"{flag} {shown}: refusing to replace your home folder or one "
@@ -298,7 +303,7 @@ def check_target(outdir: str | os.PathLike, *, overwrite: bool = False,
         if any(contains(target, fp) for fp in input_locations(f)):
             raise OptionError(f"{flag} {shown}: the output folder would contain {f}, an input "
                               "of this bake; choose a folder that holds no input files "
-                              "(--overwrite does not change this)")
+                              f"({overwrite_flag} does not change this)")
     if target.is_dir():
         if os.path.ismount(target):
             raise OptionError(f"{flag} {shown}: is a mount point; gpubake replaces its output "
@@ -309,7 +314,8 @@ def check_target(outdir: str | os.PathLike, *, overwrite: bool = False,
             raise OptionError(
                 f"{flag} {shown}: the folder holds files gpubake did not write (first: "
                 f"{foreign[0]}{more}); gpubake replaces only an empty folder or a previous "
-                "gpubake output. Choose another folder, or pass --overwrite to replace it")
+                f"gpubake output. Choose another folder, or pass {overwrite_flag} to replace "
+                "it")
     return target
 
 
@@ -324,20 +330,33 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
+def _owner_pid(name: str, outdir_name: str, kind: str) -> int | None:
+    """The process id in a ``.NAME.KIND-PID-TAG`` (or older ``.NAME.KIND-PID``) name."""
+    rest = name[len(f".{outdir_name}.{kind}-"):]
+    pid = rest.split("-", 1)[0]
+    return int(pid) if pid.isdigit() else None
+
+
 def sweep(outdir: str | os.PathLike) -> list[Path]:
-    """Remove ``.NAME.partial-PID`` / ``.NAME.old-PID`` beside ``outdir`` left by
+    """Remove ``.NAME.partial-PID-TAG`` / ``.NAME.old-PID-TAG`` beside ``outdir`` left by
     processes that no longer run; returns what was removed."""
     outdir = Path(outdir)
     removed = []
     if not outdir.parent.is_dir():
         return removed
     for kind in ("partial", "old"):
-        for left in outdir.parent.glob(f".{outdir.name}.{kind}-*"):
-            pid = left.name.rsplit("-", 1)[-1]
-            if pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
+        for left in outdir.parent.glob(f".{glob.escape(outdir.name)}.{kind}-*"):
+            pid = _owner_pid(left.name, outdir.name, kind)
+            if pid is not None and pid != os.getpid() and not _pid_alive(pid):
                 shutil.rmtree(left, ignore_errors=True)
                 removed.append(left)
     return removed
+
+
+def _sibling(outdir: Path, kind: str) -> Path:
+    """A name beside ``outdir`` no other bake uses: ``.NAME.KIND-PID-TAG`` (the process id
+    for :func:`sweep`, a random tag for bakes of one process on several threads)."""
+    return outdir.parent / f".{outdir.name}.{kind}-{os.getpid()}-{secrets.token_hex(4)}"
 
 
 def stage_dir(outdir: str | os.PathLike) -> Path:
@@ -346,11 +365,13 @@ def stage_dir(outdir: str | os.PathLike) -> Path:
     with writing(outdir.parent):
         outdir.parent.mkdir(parents=True, exist_ok=True)
         sweep(outdir)
-        tmp = outdir.parent / f".{outdir.name}.partial-{os.getpid()}"
-        if tmp.exists():
-            shutil.rmtree(tmp)
-        tmp.mkdir()
-    return tmp
+        while True:  # each bake its own folder, even two threads into one output
+            tmp = _sibling(outdir, "partial")
+            try:
+                tmp.mkdir()
+            except FileExistsError:
+                continue
+            return tmp
 
 
 def _exchange(a: Path, b: Path) -> bool:
@@ -396,7 +417,7 @@ def commit_dir(tmp: Path, outdir: Path) -> None:
                 _committed(outdir)
                 shutil.rmtree(tmp, ignore_errors=True)  # tmp now holds the previous output
                 return
-            old = outdir.parent / f".{outdir.name}.old-{os.getpid()}"
+            old = _sibling(outdir, "old")
             os.replace(outdir, old)
             os.replace(tmp, outdir)
             _committed(outdir)

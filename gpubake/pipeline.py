@@ -156,7 +156,8 @@ def export_mesh(scene: Scene, layout: Layout, page_files: tuple[str, ...]) -> Ex
 def bake(scene_path: str | os.PathLike | Scene, outdir: str | os.PathLike,
          opts: BakeOptions | None = None, *, overwrite: bool = False,
          extra_report: dict | None = None, page_baker: PageBaker | None = None,
-         progress: ProgressFn | None = None, gl=None) -> dict:
+         progress: ProgressFn | None = None, gl=None,
+         flags: tuple[str, str] = ("-o", "--overwrite")) -> dict:
     """Bake a scene into the folder ``outdir``; returns the report (also report.json).
 
     scene_path: a .glb/.gltf file, or a :class:`~gpubake.stages.Scene` already loaded
@@ -169,7 +170,8 @@ def bake(scene_path: str | os.PathLike | Scene, outdir: str | os.PathLike,
     a service's limits). progress: ``(stage, done, total)`` (default: :class:`Progress`
     on stderr unless quiet). gl: a :class:`~gpubake.gl.session.GLSession` to use (the
     caller keeps owning it); otherwise the bake opens one for the GL backend and
-    releases it.
+    releases it. flags: the front end's names of ``outdir`` and ``overwrite`` in the
+    messages of a refused output folder.
     """
     opts = opts if opts is not None else BakeOptions()
     progress = progress or Progress(opts.quiet)
@@ -180,7 +182,9 @@ def bake(scene_path: str | os.PathLike | Scene, outdir: str | os.PathLike,
     given = scene_path if isinstance(scene_path, Scene) else None
     inputs = list(given.source_files) if given is not None else [scene_path]
     # refused before any work; once loaded, the files the scene references are known too
-    target = check_target(outdir, overwrite=overwrite, protect=[*inputs, *other_inputs])
+    names = dict(flag=flags[0], overwrite_flag=flags[1])
+    target = check_target(outdir, overwrite=overwrite, protect=[*inputs, *other_inputs],
+                          **names)
 
     t = time.perf_counter()
     table = false_color_table(opts)  # a bad table fails before any work too
@@ -194,7 +198,8 @@ def bake(scene_path: str | os.PathLike | Scene, outdir: str | os.PathLike,
     if opts.fc_quantity == "illuminance":  # false colours of E: neutral materials
         scene = illuminance_scene(scene)
     if given is None:
-        check_target(target, overwrite=overwrite, protect=[*scene.source_files, *other_inputs])
+        check_target(target, overwrite=overwrite, protect=[*scene.source_files, *other_inputs],
+                     **names)
     timings["load"] = time.perf_counter() - t
     progress("load", 1, 1)
     stem = "scene" if scene.in_memory else Path(scene.path).stem

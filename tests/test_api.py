@@ -10,6 +10,7 @@ first bad element); options by keyword go through the one options layer.
 from __future__ import annotations
 
 import json
+import os
 import re
 import subprocess
 import sys
@@ -317,3 +318,106 @@ def test_readme_example_runs(tmp_path, gl_ctx):
     assert rep["layout"]["warnings"] == []
     for f in rep["outputs"] + rep["atlases"]["files"]:
         assert (tmp_path / "out" / f).is_file(), f
+
+
+# ---------------------------------------------------------------- inputs and the output folder
+def test_inputs_stay_protected_after_a_chdir(tmp_path, monkeypatch, room_path):
+    """A scene loaded, or a texture named, by a relative path keeps its file protected
+    when the caller changes directory before baking (the paths are made absolute when
+    the scene is built): even with overwrite the folder holding them is refused."""
+    from gpubake.exchange.images import write_image
+
+    data, work = tmp_path / "data", tmp_path / "work"
+    data.mkdir()
+    work.mkdir()
+    (data / "room.glb").write_bytes(room_path.read_bytes())
+    write_image(str(data / "t.png"), np.full((2, 2, 3), 200, np.uint8))
+    monkeypatch.chdir(data)
+    room = gpubake.Scene.from_file("room.glb")
+    b = _base()
+    tex = gpubake.Scene.from_arrays(**b, uv0=np.zeros((len(b["positions"]), 2)),
+                                    material=gpubake.Material(texture="t.png"))
+    assert room.source_files == (str(data / "room.glb"),)
+    assert tex.source_files == (str(data / "t.png"),)
+    monkeypatch.chdir(work)
+    for scene, name in ((room, "room.glb"), (tex, "t.png")):
+        with pytest.raises(gpubake.OptionError, match=rf"^outdir {re.escape(str(data))}: the "
+                           rf"output folder would contain .*{name}, an input of this bake; .*"
+                           r"\(overwrite=True does not change this\)$"):
+            gpubake.bake(scene, data, overwrite=True, quiet=True)
+    assert sorted(os.listdir(data)) == ["room.glb", "t.png"]
+
+
+def test_overwrite_is_a_checked_switch(tmp_path):
+    """overwrite is read as the options' switches are ("no" is false, not a truthy
+    string), and the refusal names the API's own words."""
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "thesis.tex").write_text("years of work")
+    scene = gpubake.Scene.from_arrays(**_base())
+    with pytest.raises(gpubake.OptionError, match=r"^overwrite: expected true or false, "
+                                                  r"got 'maybe'$"):
+        gpubake.bake(scene, out, overwrite="maybe", quiet=True)
+    with pytest.raises(gpubake.OptionError, match=r"^outdir .*mine: the folder holds files "
+                       r"gpubake did not write \(first: thesis.tex\).* pass overwrite=True to "
+                       r"replace it$"):
+        gpubake.bake(scene, out, overwrite="no", quiet=True)
+    with pytest.raises(TypeError, match="outdir must be a path, not int"):
+        gpubake.bake(scene, 5, quiet=True)
+    assert (out / "thesis.tex").read_text() == "years of work"
+
+
+def test_every_bake_stages_in_a_folder_of_its_own(tmp_path):
+    """Two bakes of one process into one output (two threads) each write into their own
+    staging folder (it was named by the process id alone: the second bake emptied the
+    first one's); each output that lands is complete, as its report lists it."""
+    import threading
+
+    from gpubake.outdir import stage_dir
+
+    a, b = stage_dir(tmp_path / "o"), stage_dir(tmp_path / "o")
+    assert a != b and a.is_dir() and b.is_dir()
+    assert a.name.startswith(f".o.partial-{os.getpid()}-")
+    scene = gpubake.Scene.from_arrays(**_base())
+    out = tmp_path / "same"
+    got = {}
+
+    def run(i, fmt):
+        try:
+            got[i] = gpubake.bake(scene, out, format=fmt, backend="reference", quiet=True,
+                                  overwrite=True)
+        except Exception as exc:  # noqa: BLE001 - recorded, asserted below
+            got[i] = exc
+
+    threads = [threading.Thread(target=run, args=(i, f)) for i, f in
+               enumerate(["vrml", "gltf,x3d", "vrml,gltf"])]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(300)
+    assert all(isinstance(r, dict) for r in got.values()), got
+    rep = json.loads((out / "report.json").read_text())
+    listed = {*rep["outputs"], *rep["atlases"]["files"], "report.json"}
+    assert set(os.listdir(out)) == listed
+    assert not [n for n in os.listdir(tmp_path) if n.startswith((".same.partial-",
+                                                                 ".same.old-"))]
+
+
+def test_texture_files_are_read_without_their_alpha(tmp_path):
+    """An RGBA PNG's colour is what the file stores, whatever its alpha (OpenImageIO
+    multiplied it by alpha on read: a half-transparent texel came out half as bright, a
+    transparent one black), as the same pixels given as an array."""
+    from gpubake.exchange.images import write_image
+
+    px = np.zeros((1, 3, 4), np.uint8)
+    px[..., :3] = 200
+    px[0, :, 3] = (255, 128, 0)
+    write_image(str(tmp_path / "rgba.png"), px)
+    b = _base()
+    uv = np.zeros((len(b["positions"]), 2))
+    from_file = gpubake.Scene.from_arrays(**b, uv0=uv, material=gpubake.Material(
+        texture=tmp_path / "rgba.png")).textures[0].pixels
+    from_array = gpubake.Scene.from_arrays(**b, uv0=uv, material=gpubake.Material(
+        texture=px)).textures[0].pixels
+    assert np.array_equal(from_file, from_array)
+    assert np.all(from_file == from_file[0, 0, 0]) and from_file[0, 0, 0] > 0.5

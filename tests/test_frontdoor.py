@@ -91,7 +91,7 @@ def snapshot(folder: Path) -> dict[str, str]:
 def leftovers(parent: Path) -> list[str]:
     """Staging / old-output / temporary leftovers in ``parent``."""
     names = os.listdir(parent)
-    return sorted(n for n in names if re.match(r"^\..+\.(partial|old)-\d+$", n)
+    return sorted(n for n in names if re.match(r"^\..+\.(partial|old)-\d+(-[0-9a-f]+)?$", n)
                   or n.endswith(".tmp"))
 
 

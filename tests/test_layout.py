@@ -352,3 +352,64 @@ def test_main_not_reimported_filters_only_inside_the_block():
     outside = spawn.get_preparation_data("x")
     if getattr(main, "__file__", None) or getattr(main, "__spec__", None):
         assert set(keys) & set(outside)  # pytest's own __main__ is named again
+
+
+# ---------------------------------------------------------------- --max-pages
+def _scaled(scene, k):
+    import dataclasses
+
+    return dataclasses.replace(scene, positions=scene.positions * k)
+
+
+def test_a_scene_in_millimetres_is_refused_before_unwrapping(room_path, monkeypatch):
+    """The room written in millimetres asks for 10^6 times the texels: refused at once,
+    naming the mesh that needs most and what to do, before xatlas runs (it would unwrap
+    and split charts for minutes, then the bake would draw thousands of pages)."""
+    from gpubake.errors import LayoutError
+
+    def no_unwrap(*a, **k):
+        raise AssertionError("xatlas ran")
+
+    monkeypatch.setattr(L, "_run_xatlas", no_unwrap)
+    mm = _scaled(load_gltf(room_path), 1000.0)
+    with pytest.raises(LayoutError, match=r"^the layout needs at least [\d,]+ pages of "
+                       r"2048x2048 texels, more than --max-pages 1000 \(most: mesh 'floor'.*"
+                       r"millimetres.*--max-pages \(0: no limit\)$"):
+        L.make_charts(mm, L.LayoutOptions())
+    # coordinates past any sensible size (areas overflow to inf): refused the same way
+    with pytest.raises(LayoutError, match="the layout needs more pages"):
+        L.make_charts(_scaled(mm, 1e300), L.LayoutOptions())
+    with pytest.raises(AssertionError, match="xatlas ran"):  # 0: no limit
+        L.make_charts(mm, L.LayoutOptions(max_pages=0))
+
+
+def test_the_texel_need_is_a_lower_bound_of_the_layout(tmp_path, room_path):
+    """What the early refusal counts never exceeds the packed charts' boxes: on the room
+    at two densities, scaled ten times, and on faces larger than a page (their density capped)."""
+    cases = [(load_gltf(room_path), L.LayoutOptions(texel_size=t)) for t in (0.1, 0.02)]
+    cases.append((_scaled(load_gltf(room_path), 10.0), L.LayoutOptions(atlas_size=512,
+                                                                        max_pages=0)))
+    cases.append((_scene(tmp_path, size=(10.0, 10.0)),
+                  L.LayoutOptions(texel_size=0.001, atlas_size=256)))
+    for scene, opts in cases:
+        a3 = L._tri_area3(scene.positions)
+        need = L.texel_need(scene, opts, a3, L.triangle_density(scene, opts, a3)).sum()
+        lay = L.make_layout(scene, opts)
+        boxes = float((lay.chart_rect[:, 2].astype(float) * lay.chart_rect[:, 3]).sum())
+        assert 0 < need <= boxes, (opts, need, boxes)
+
+
+def test_max_pages_counts_the_packed_pages(room_path):
+    """A layout that packs into more pages than --max-pages is refused with its count
+    (the texel bound let it through); within the limit, or with 0, it is made."""
+    from gpubake.errors import LayoutError
+
+    scene = load_gltf(room_path)
+    opts = L.LayoutOptions(atlas_size=512)
+    pages = L.make_layout(scene, opts).page_count
+    assert pages > 2
+    with pytest.raises(LayoutError, match=rf"^the layout needs {pages} pages of 512x512 "
+                                          rf"texels, more than --max-pages {pages - 1}\. "):
+        L.make_layout(scene, L.LayoutOptions(atlas_size=512, max_pages=pages - 1))
+    assert L.make_layout(scene, L.LayoutOptions(atlas_size=512, max_pages=pages)
+                         ).page_count == pages

@@ -206,12 +206,12 @@ def test_replace_validates():
 # ---------------------------------------------------------------- output_dict
 def test_output_dict_excludes_runtime_fields():
     o = build_options({"quiet": True, "gl": "egl", "device": 1, "page_memory": 0,
-                       "page_spill": "redraw"})
+                       "page_spill": "redraw", "max_pages": 5})
     d = o.output_dict()
     for k in ("quiet", "gl_backend", "device", "page_memory_mb", "gl", "page_memory",
               "page_spill"):
         assert k not in d, k
-    for k in ("workers", "xatlas_timeout_s"):
+    for k in ("workers", "xatlas_timeout_s", "max_pages"):
         assert k not in d["layout"], k
     json.dumps(d)  # JSON-able
     assert d == BakeOptions().output_dict()  # runtime fields only: the same output
@@ -220,7 +220,7 @@ def test_output_dict_excludes_runtime_fields():
 
 
 def test_runtime_specs_are_those_excluded():
-    assert set(RUNTIME) == {"page_memory", "page_spill", "gl", "device", "quiet"}
+    assert set(RUNTIME) == {"page_memory", "page_spill", "gl", "device", "quiet", "max_pages"}
 
 
 # ---------------------------------------------------------------- front ends and choices
@@ -320,3 +320,28 @@ def test_a_switch_at_its_default_is_accepted_anywhere(values):
 def test_a_value_that_would_be_ignored_is_refused_even_at_its_default(values):
     with pytest.raises(OptionError):
         build_options(values)
+
+
+def test_numpy_booleans_and_paths_are_taken_as_python_code_gives_them():
+    """A switch given a NumPy boolean (what a comparison returns) is read as the bool, as
+    number options take NumPy integers; a file or folder option takes a pathlib.Path.
+    An array of booleans, or a Path where the value is a choice, stays refused."""
+    from pathlib import Path
+
+    import numpy as np
+
+    o = build_options({"hdr": np.True_, "check": np.bool_(False), "atlas_size": np.int64(512),
+                       "false_color": Path("/tmp/bands.json")}, style="name")
+    assert (o.hdr, o.check, o.layout.atlas_size) == (True, False, 512)
+    assert o.false_color == "/tmp/bands.json"
+    with pytest.raises(OptionError, match=r"^hdr: expected true or false"):
+        build_options({"hdr": np.array([True, False])}, style="name")
+    with pytest.raises(OptionError, match=r"^tonemap: expected a string"):
+        build_options({"tonemap": Path("reinhard")}, style="name")
+
+
+def test_max_pages_is_a_layout_guard_outside_the_output():
+    o = build_options({"max_pages": 0}, style="name")
+    assert o.layout.max_pages == 0 and o.output_dict() == BakeOptions().output_dict()
+    with pytest.raises(OptionError, match=r"^max_pages must be >= 0"):
+        build_options({"max_pages": -1}, style="name")

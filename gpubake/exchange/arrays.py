@@ -334,7 +334,8 @@ def _materials(given: list[Material], users: list[list[int]], infos: list[MeshIn
                 if key[0] == "file":
                     pixels = texture_file(what, mat.texture)
                     name = os.path.basename(os.fspath(mat.texture))
-                    files.append(os.fspath(mat.texture))
+                    # absolute (the working directory may change before the bake)
+                    files.append(os.path.abspath(os.fspath(mat.texture)))
                 else:
                     pixels = texture_pixels(what, mat.texture)
                     name = f"{mat.name}.texture"

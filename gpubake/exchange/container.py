@@ -275,7 +275,9 @@ def read_container(path: str | os.PathLike) -> Container:
     ver = str(asset.get("version", "")) if isinstance(asset, dict) else ""
     if not ver.startswith("2."):
         raise SceneFileError(f"{path}: glTF version {ver!r}, only 2.0 is supported")
-    return Container(path=path, json=doc, bin=binchunk, files=[str(path)])
+    # absolute: the bake's check that its output holds no input must not depend on the
+    # working directory of the moment (a caller may chdir between loading and baking)
+    return Container(path=path, json=doc, bin=binchunk, files=[os.path.abspath(path)])
 
 
 # ---------------------------------------------------------------- the node graph

@@ -46,13 +46,17 @@ def decode_image(data: bytes, ext: str) -> np.ndarray:
 
     Integer images (8/16-bit PNG, JPEG) are sRGB-encoded and are decoded with
     the piecewise sRGB curve unless the file declares a linear colour space;
-    float images (EXR, HDR) are already linear. Alpha is ignored, grey is
-    replicated to RGB.
+    float images (EXR, HDR) are already linear. Alpha is ignored (the colour channels
+    are read as stored, not multiplied by it), grey is replicated to RGB.
     """
     import OpenImageIO as oiio
 
+    # alpha unassociated: glTF's (and PNG's) colour channels are not multiplied by alpha,
+    # and OpenImageIO would multiply them on read (a half-transparent texel half as bright)
+    config = oiio.ImageSpec()
+    config.attribute("oiio:UnassociatedAlpha", 1)
     with image_file(data, ext) as tmp:
-        inp = oiio.ImageInput.open(tmp)
+        inp = oiio.ImageInput.open(tmp, config)
         if inp is None:
             raise ValueError(oiio.geterror() or "unknown image format")
         try:
