@@ -421,3 +421,54 @@ def test_texture_files_are_read_without_their_alpha(tmp_path):
         texture=px)).textures[0].pixels
     assert np.array_equal(from_file, from_array)
     assert np.all(from_file == from_file[0, 0, 0]) and from_file[0, 0, 0] > 0.5
+
+
+# ---------------------------------------------------------------- cameras and materials
+def test_a_bad_camera_is_a_scene_error_before_any_work(tmp_path):
+    """A viewpoint the outputs cannot hold (NaN, no view direction, up along it, a field
+    of view in degrees or 0, a zero aspect) is refused when the scene is built, naming
+    the camera, in arrays as in a file's extras.camera; a good one is kept."""
+    from gpubake.synth import build_gltf, glb_bytes
+
+    good = dict(position=(0, 1, 3), target=(0, 1, 0), up=(0, 1, 0), yfov_rad=0.8)
+    bad = [(dict(position=(np.nan, 1, 3)), r"position must be three finite numbers"),
+           (dict(target=(0, 1, 3)), r"the target is the position"),
+           (dict(up=(0, 0, 2)), r"the up vector is zero or along the view direction"),
+           (dict(up=(0, 0, 0)), r"the up vector is zero"),
+           (dict(yfov_rad=60), r"yfov_rad must be in \(0, pi\) radians, got 60$"),
+           (dict(yfov_rad=0.0), r"yfov_rad must be in \(0, pi\) radians"),
+           (dict(aspect=0.0), r"aspect must be finite and > 0"),
+           (dict(position="abc"), r"position must be three finite numbers")]
+    b = _base()
+    assert gpubake.Scene.from_arrays(**b, camera=gpubake.Camera(**good)).camera.yfov_rad == 0.8
+    for change, match in bad:
+        with pytest.raises(gpubake.SceneDataError, match=r"^<arrays>: camera 'camera': " + match):
+            gpubake.Scene.from_arrays(**b, camera=gpubake.Camera(**{**good, **change}))
+    pos, tri = quad_grid(2, 2)
+    doc, blob = build_gltf(SceneSpec(meshes=[MeshSpec(pos, tri, np.full((len(pos), 3), 9.0))]))
+    for extra, match in (({"position": [0, 1, 3], "target": [0, 1, 3]}, "the target is the "
+                          "position"),
+                         ({"position": [0, 1, 3], "target": "x"}, "extras.camera: position, "
+                          "target and up must be three numbers"),
+                         ({"position": [0, 1, 3], "target": [0, 0, 0],
+                           "horizontal_fov_deg": 0}, "horizontal_fov_deg in \\(0, 180\\)")):
+        f = tmp_path / "cam.glb"
+        f.write_bytes(glb_bytes({**doc, "extras": {"camera": extra}}, blob))
+        with pytest.raises(gpubake.SceneDataError, match=match):
+            gpubake.Scene.from_file(f)
+
+
+def test_material_switches_and_wraps_are_checked():
+    """double_sided takes True, False or None (not the truthy "no"); wrap=None and a
+    texture given as bytes are scene errors naming the material, not Python's."""
+    b = _base()
+    with pytest.raises(gpubake.SceneDataError, match=r"material 0 \('m'\): double_sided must "
+                                                     r"be True, False or None .*got 'no'$"):
+        gpubake.Scene.from_arrays(**b, material=gpubake.Material("m", double_sided="no"))
+    s = gpubake.Scene.from_arrays(**b, material=gpubake.Material("m", double_sided=np.True_))
+    assert s.materials[0].double_sided is True
+    uv = np.zeros((len(b["positions"]), 2))
+    with pytest.raises(gpubake.SceneDataError, match=r"material 0 \('m'\): wrap must be one "
+                                                     r"mode or \(s, t\), got None$"):
+        gpubake.Scene.from_arrays(**b, uv0=uv, material=gpubake.Material(
+            "m", texture=np.zeros((2, 2, 3), np.uint8), wrap=None))

@@ -167,6 +167,8 @@ def _indices(where: str, value: Any) -> np.ndarray | None:
     if value is None:
         return None
     idx = np.asarray(value)
+    if idx.size == 0 and idx.dtype.kind == "f":  # [] is float64 to NumPy: no triangles
+        idx = idx.astype(np.int64)
     if idx.dtype.kind not in "iu":
         raise SceneDataError(f"{IN_MEMORY}: {where}: indices must be integers, got an array of "
                              f"{idx.dtype}")
@@ -191,7 +193,10 @@ def _triple(where: str, value: Any, name: str) -> tuple[float, float, float]:
 
 
 def _wrap(where: str, value: Any) -> tuple[int, int]:
-    pair = (value, value) if isinstance(value, (str, int)) else tuple(value)
+    try:
+        pair = (value, value) if isinstance(value, (str, int)) else tuple(value)
+    except TypeError:
+        pair = ()
     if len(pair) != 2:
         raise SceneDataError(f"{IN_MEMORY}: {where}: wrap must be one mode or (s, t), got "
                              f"{value!r}")
@@ -346,6 +351,9 @@ def _materials(given: list[Material], users: list[list[int]], infos: list[MeshIn
         two = mat.double_sided
         if two is None:
             two = any(infos[i].has_e_neg for i in users[mi])
+        elif not isinstance(two, (bool, np.bool_)):
+            raise SceneDataError(f"{what}: double_sided must be True, False or "
+                                 f"None (from the illuminance given), got {two!r}")
         materials.append(_Material(name=str(mat.name), color=color, kd=kd, ktd=ktd,
                                    self_luminance=sl, texture=tex, double_sided=bool(two)))
     return materials, textures, files

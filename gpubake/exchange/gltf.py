@@ -307,14 +307,23 @@ def _camera(doc: _Doc, walked: list[tuple[int, np.ndarray]]) -> Camera | None:
                           name=str(node.get("name", cam.get("name", "camera"))))
     extra = (doc.json.get("extras") or {}).get("camera")
     if isinstance(extra, dict) and "position" in extra and "target" in extra:
-        w, h = float(extra.get("width", 640)), float(extra.get("height", 480))
-        hfov = math.radians(float(extra.get("horizontal_fov_deg", extra.get("fov_deg", 60))))
-        yfov = 2 * math.atan(math.tan(hfov / 2) * h / w)
-        return Camera(position=tuple(map(float, extra["position"])),
-                      target=tuple(map(float, extra["target"])),
-                      up=tuple(map(float, extra.get("up", [0, 1, 0]))),  # glTF: +Y up
-                      yfov_rad=yfov, aspect=w / h, name="extras.camera",
-                      up_default="up" not in extra)
+        try:
+            w, h = float(extra.get("width", 640)), float(extra.get("height", 480))
+            hfov = math.radians(float(extra.get("horizontal_fov_deg",
+                                                extra.get("fov_deg", 60))))
+            if not (0 < hfov < math.pi and 0 < w < math.inf and 0 < h < math.inf):
+                raise ValueError
+            yfov = 2 * math.atan(math.tan(hfov / 2) * h / w)
+            return Camera(position=tuple(map(float, extra["position"])),
+                          target=tuple(map(float, extra["target"])),
+                          up=tuple(map(float, extra.get("up", [0, 1, 0]))),  # glTF: +Y up
+                          yfov_rad=yfov, aspect=w / h, name="extras.camera",
+                          up_default="up" not in extra)
+        except (TypeError, ValueError, OverflowError):
+            raise SceneDataError(
+                f"{doc.path}: extras.camera: position, target and up must be three numbers "
+                "each, horizontal_fov_deg in (0, 180), width and height > 0; got "
+                f"{plain(extra)}") from None
     return None
 
 
@@ -420,6 +429,42 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
+def check_camera(path: str, cam: Camera | None) -> Camera | None:
+    """The scene's viewpoint as the outputs need it, or a :class:`SceneDataError`
+    naming it: position, target and up three finite numbers each, the target away from
+    the position and the up vector not along the view, a vertical field of view in
+    (0, pi) radians and a finite, positive aspect ratio."""
+    if cam is None:
+        return None
+    where = f"{path}: camera {str(cam.name)!r}"
+    vec = {}
+    for name in ("position", "target", "up"):
+        try:
+            v = np.array(getattr(cam, name), dtype=np.float64)
+        except (TypeError, ValueError):
+            v = np.zeros(0)
+        if v.shape != (3,) or not np.isfinite(v).all():
+            raise SceneDataError(f"{where}: {name} must be three finite numbers, got "
+                                 f"{plain(getattr(cam, name))}")
+        vec[name] = v
+    view = vec["target"] - vec["position"]
+    if not np.linalg.norm(view) > 0:
+        raise SceneDataError(f"{where}: the target is the position (no view direction)")
+    across = np.linalg.norm(np.cross(view / np.linalg.norm(view), vec["up"]))
+    if not across > 1e-9 * max(float(np.linalg.norm(vec["up"])), 1e-300):
+        raise SceneDataError(f"{where}: the up vector is zero or along the view direction")
+    for name, ok, want in (("yfov_rad", lambda x: 0 < x < math.pi, "in (0, pi) radians"),
+                           ("aspect", lambda x: 0 < x < math.inf, "finite and > 0")):
+        value = getattr(cam, name)
+        try:
+            good = not isinstance(value, bool) and ok(float(value))
+        except (TypeError, ValueError):
+            good = False
+        if not good:
+            raise SceneDataError(f"{where}: {name} must be {want}, got {plain(value)}")
+    return cam
+
+
 def assemble_scene(path: str, pieces: list[dict[str, np.ndarray]], mesh_of: list[int],
                    material_of: list[int], infos: list[MeshInfo] | tuple[MeshInfo, ...],
                    materials: list[Material] | tuple[Material, ...],
@@ -431,6 +476,7 @@ def assemble_scene(path: str, pieces: list[dict[str, np.ndarray]], mesh_of: list
     triangles."""
     if not pieces:
         raise SceneDataError(f"{path}: the scene has no triangle primitives")
+    check_camera(path, camera)
     textured = [materials[mi].textured for mi in material_of]
 
     def degenerate(k: int) -> tuple[int, int]:
