@@ -472,3 +472,6 @@ def test_material_switches_and_wraps_are_checked():
                                                      r"mode or \(s, t\), got None$"):
         gpubake.Scene.from_arrays(**b, uv0=uv, material=gpubake.Material(
             "m", texture=np.zeros((2, 2, 3), np.uint8), wrap=None))
+    with pytest.raises(gpubake.SceneDataError, match=r"material 0 \('m'\): texture must be "
+                                                     r"an image path .*got bytes$"):
+        gpubake.Scene.from_arrays(**b, uv0=uv, material=gpubake.Material("m", texture=b"t.png"))

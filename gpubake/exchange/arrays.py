@@ -216,6 +216,9 @@ def texture_pixels(what: str, value: Any) -> np.ndarray:
     """(H, W, 3) float32 linear RGB of a texture given as pixels (uint8/uint16: sRGB
     decoded as the loader decodes an 8/16-bit PNG; float: linear). what: the message's
     prefix."""
+    if isinstance(value, (bytes, bytearray, memoryview)):
+        raise SceneDataError(f"{what}: texture must be an image path (str or pathlib.Path) "
+                             f"or an (H, W, 3) array of pixels, got {type(value).__name__}")
     a = np.asarray(value)
     if a.ndim == 2:
         a = a[:, :, None]
