@@ -118,9 +118,9 @@ def texel_need(scene: Scene, opts: LayoutOptions, a3: np.ndarray, dens: np.ndarr
 
     usable = max(1.0, float(max_content_size(opts.atlas_size, opts.padding, opts.align)) - 1)
     p = scene.positions
-    edge = np.sqrt(np.max([((p[:, i] - p[:, (i + 1) % 3]) ** 2).sum(axis=1)
-                           for i in range(3)], axis=0))
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        edge = np.sqrt(np.max([((p[:, i] - p[:, (i + 1) % 3]) ** 2).sum(axis=1)
+                               for i in range(3)], axis=0))
         d = np.minimum(dens, usable / edge)  # the capped density's lower bound
         return a3 * d * d
 
@@ -496,8 +496,9 @@ class Charts:
 def make_charts(scene: Scene, opts: LayoutOptions) -> Charts:
     """Faces and charts (xatlas per object, or TEXCOORD_1 islands) at full density."""
     warnings: list[str] = []
-    a3 = _tri_area3(scene.positions)
-    dens_t = triangle_density(scene, opts, a3)
+    with np.errstate(over="ignore", invalid="ignore"):  # absurd sizes: refused just below
+        a3 = _tri_area3(scene.positions)
+        dens_t = triangle_density(scene, opts, a3)
     check_texel_need(scene, opts, a3, dens_t)
     from .pack import max_content_size
 
