@@ -145,6 +145,13 @@ def _valid_index(items: Any, index: Any) -> bool:
             and 0 <= index < len(items))
 
 
+#: the glTF arrays' items, as messages name one
+_SINGULAR = {"meshes": "mesh", "accessors": "accessor", "bufferViews": "bufferView",
+             "buffers": "buffer", "materials": "material", "textures": "texture",
+             "images": "image", "samplers": "sampler", "nodes": "node", "scenes": "scene",
+             "cameras": "camera", "skins": "skin"}
+
+
 @dataclass
 class Container:
     """A read glTF document: its JSON, the GLB BIN chunk, the buffers read so far and
@@ -162,11 +169,11 @@ class Container:
         if not _valid_index(items, index):
             n = len(items) if isinstance(items, list) else 0
             raise SceneReferenceError(
-                f"{self.path}: {where}: {key[:-1]} index {index!r} does not exist "
+                f"{self.path}: {where}: {_SINGULAR.get(key, key)} index {index!r} does not exist "
                 f"({n} {key} in the file)")
         item = items[index]
         if not isinstance(item, dict):
-            raise SceneFileError(f"{self.path}: {where}: {key[:-1]} {index} is "
+            raise SceneFileError(f"{self.path}: {where}: {_SINGULAR.get(key, key)} {index} is "
                                  f"{type(item).__name__}, not a JSON object (corrupt glTF)")
         return item
 
@@ -202,9 +209,16 @@ class Container:
             if "uri" in buf:
                 data = self.uri_bytes(buf["uri"], f"buffer {index}")
             else:
-                if self.bin is None:
+                if self.bin is None or index != 0:
+                    # glTF 2.0: only a .glb's first buffer may be its BIN chunk
+                    ext = sorted(buf.get("extensions") or {}) if isinstance(
+                        buf.get("extensions"), dict) else []
                     raise SceneFileError(
-                        f"{self.path}: buffer {index} has no URI and no GLB BIN chunk")
+                        f"{self.path}: buffer {index} has no URI"
+                        + (" and the file has no GLB BIN chunk" if index == 0 else
+                           " (only buffer 0 of a .glb is its BIN chunk)")
+                        + (f"; it is a buffer of {', '.join(ext)}, which gpubake does not "
+                           "read" if ext else ""))
                 data = self.bin
             self._check_buffer_size(index, len(data), buf)
             self.buffers[index] = data

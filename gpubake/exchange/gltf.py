@@ -16,7 +16,13 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import SceneDataError, SceneFileError, SceneReferenceError, plain
+from ..errors import (
+    GpubakeError,
+    SceneDataError,
+    SceneFileError,
+    SceneReferenceError,
+    plain,
+)
 from ..stages import (
     CLAMP_TO_EDGE,
     MIRRORED_REPEAT,
@@ -46,6 +52,99 @@ MAX_NODE_INSTANCES = 1_000_000  # node visits when flattening (a shared node cou
 
 _Doc = Container  # the read document (container.py: GLB/JSON, URIs, buffers)
 
+#: glTF extensions the loader reads: a file that requires one of them loads
+SUPPORTED_EXTENSIONS = ("KHR_mesh_quantization", "KHR_texture_transform")
+#: material extensions whose effect the scene format defines otherwise (SCENE_FORMAT.md:
+#: kd, ktd and the self-luminance come from a material's extras; lights are in the
+#: illuminance): a file that requires one loads, and the extension's values are not used
+SHADING_EXTENSIONS = (
+    "KHR_lights_punctual", "KHR_materials_anisotropy", "KHR_materials_clearcoat",
+    "KHR_materials_dispersion", "KHR_materials_emissive_strength", "KHR_materials_ior",
+    "KHR_materials_iridescence", "KHR_materials_sheen", "KHR_materials_specular",
+    "KHR_materials_transmission", "KHR_materials_unlit", "KHR_materials_volume")
+#: what to do about an extension the loader refuses
+_EXTENSION_HINTS = {
+    "KHR_draco_mesh_compression": "compressed meshes: export without mesh compression",
+    "EXT_meshopt_compression": "compressed buffers: export without compression (gltfpack "
+                               "without -c)",
+    "KHR_meshopt_compression": "compressed buffers: export without compression",
+    "KHR_texture_basisu": "KTX2 textures: export PNG or JPEG textures",
+    "EXT_texture_webp": "WebP textures: export PNG or JPEG textures",
+    "EXT_texture_avif": "AVIF textures: export PNG or JPEG textures",
+    "EXT_mesh_gpu_instancing": "instanced meshes: one illuminance attribute cannot light "
+                               "every instance; export the instances as meshes of their own",
+    "KHR_materials_pbrSpecularGlossiness": "specular-glossiness materials: export "
+                                           "metallic-roughness materials",
+    "KHR_materials_variants": "material variants: export one variant",
+}
+
+
+def check_extensions(doc: _Doc) -> None:
+    """A file whose ``extensionsRequired`` names an extension the loader does not read
+    cannot be loaded correctly (glTF 2.0: a loader must then refuse it):
+    :class:`SceneFileError` naming each such extension and what to export instead. Also
+    instanced nodes (EXT_mesh_gpu_instancing, required or not): ignoring the extension
+    would drop every instance but one."""
+    req = doc.json.get("extensionsRequired", [])
+    if not isinstance(req, list) or not all(isinstance(e, str) for e in req):
+        raise SceneFileError(f"{doc.path}: extensionsRequired must be a list of names, got "
+                             f"{plain(req)} (corrupt glTF)")
+    bad = [e for e in dict.fromkeys(req) if e not in SUPPORTED_EXTENSIONS + SHADING_EXTENSIONS]
+    if bad:
+        named = "; ".join(f"{e} ({_EXTENSION_HINTS[e]})" if e in _EXTENSION_HINTS else e
+                          for e in bad)
+        raise SceneFileError(f"{doc.path}: the file requires glTF extension(s) gpubake does "
+                             f"not read: {named}")
+    for ni, node in enumerate(doc.json.get("nodes", [])):
+        ext = node.get("extensions") if isinstance(node, dict) else None
+        if isinstance(ext, dict) and "EXT_mesh_gpu_instancing" in ext:
+            raise SceneFileError(
+                f"{doc.path}: node {ni} ({node.get('name', '')!r}) uses "
+                f"EXT_mesh_gpu_instancing ({_EXTENSION_HINTS['EXT_mesh_gpu_instancing']})")
+
+
+def texture_transform(path: str, where: str, info: dict) -> np.ndarray | None:
+    """The 2 x 3 matrix of a textureInfo's KHR_texture_transform (glTF: T R S, applied
+    to the texture coordinates), or None. Its ``texCoord`` must be 0 like the
+    textureInfo's own."""
+    ext = info.get("extensions")
+    xf = ext.get("KHR_texture_transform") if isinstance(ext, dict) else None
+    if xf is None:
+        return None
+    label = f"{path}: {where}: baseColorTexture KHR_texture_transform"
+    if not isinstance(xf, dict):
+        raise SceneDataError(f"{label} must be an object")
+
+    def numbers(key: str, default: list[float], n: int) -> list[float]:
+        v = xf.get(key, default)
+        v = [v] if n == 1 and not isinstance(v, list) else v
+        if not (isinstance(v, list) and len(v) == n and all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+                for x in v)):
+            raise SceneDataError(f"{label}: {key} must be {n} finite number(s), got "
+                                 f"{plain(xf.get(key))}")
+        return [float(x) for x in v]
+
+    (ox, oy), (sx, sy) = numbers("offset", [0, 0], 2), numbers("scale", [1, 1], 2)
+    (r,) = numbers("rotation", [0], 1)
+    if int(xf.get("texCoord", 0)) != 0:
+        raise SceneDataError(f"{label}: texCoord must be 0 (TEXCOORD_0)")
+    c, sn = math.cos(r), math.sin(r)
+    # T R S as Khronos' glTF-Sample-Viewer (and three.js) apply it, the rotation's rows
+    # (cos, sin), (-sin, cos): u' = c sx u + s sy v + ox, v' = -s sx u + c sy v + oy
+    return np.array([[c * sx, sn * sy, ox], [-sn * sx, c * sy, oy]], np.float64)
+
+
+def normal_matrix(m: np.ndarray) -> np.ndarray:
+    """3 x 3 matrix taking a node's local normals to world directions (inverse
+    transpose of its linear part); for a singular one (a node scaled to 0, how some
+    tools hide objects) the cofactor matrix, which has the same directions where it
+    has any."""
+    a = m[:3, :3]
+    if np.linalg.det(a) != 0:
+        return np.linalg.inv(a).T
+    return np.array([np.cross(a[1], a[2]), np.cross(a[2], a[0]), np.cross(a[0], a[1])])
+
 
 
 def node_primitives(doc, walked):
@@ -59,6 +158,11 @@ def node_primitives(doc, walked):
             continue
         mesh_i = node["mesh"]
         mesh = doc.get("meshes", mesh_i, f"node {ni}")
+        if "skin" in node:
+            raise SceneDataError(
+                f"{doc.path}: node {ni} ({node.get('name', '')!r}): a skinned mesh (its "
+                "joints place it, not its node): apply the armature's pose in the exporting "
+                "tool and export the mesh without its skin")
         mname = str(mesh.get("name", f"mesh{mesh_i}"))
         for pi, prim in enumerate(mesh.get("primitives", [])):
             yield ni, m, mesh_i, mname, pi, prim, f"mesh {mname!r} (index {mesh_i}), primitive {pi}"
@@ -83,7 +187,12 @@ def _accessor(doc: _Doc, index: Any, where: str) -> np.ndarray:
     ncomp = _NCOMP.get(acc.get("type"), 0)
     if ncomp == 0:
         raise SceneDataError(f"{doc.path}: {where}: accessor {index} type {acc.get('type')!r}")
-    count = int(acc.get("count", 0))
+    count = acc.get("count", 0)
+    aoff = acc.get("byteOffset", 0)
+    for key, v in (("count", count), ("byteOffset", aoff)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            raise SceneFileError(f"{doc.path}: {where}: accessor {index}: {key} must be a "
+                                 f"whole number >= 0, got {plain(v)} (corrupt glTF)")
     if "sparse" in acc:
         raise SceneDataError(f"{doc.path}: {where}: accessor {index}: sparse accessors are "
                              "not supported")
@@ -91,9 +200,11 @@ def _accessor(doc: _Doc, index: Any, where: str) -> np.ndarray:
         out = np.zeros((count, ncomp), dtype=dtype)
     else:
         data, off, length, stride = doc.buffer_view(acc["bufferView"], where)
-        aoff = int(acc.get("byteOffset", 0))
         elem = csize * ncomp
         stride = int(stride) if stride else elem
+        if stride < elem:
+            raise SceneFileError(f"{doc.path}: {where}: accessor {index}: byteStride {stride} "
+                                 f"is smaller than its element ({elem} bytes; corrupt glTF)")
         need = (count - 1) * stride + elem if count else 0
         if aoff + need > length:
             raise SceneFileError(
@@ -112,12 +223,60 @@ def _accessor(doc: _Doc, index: Any, where: str) -> np.ndarray:
     return out
 
 
-def _node_matrix(node: dict) -> np.ndarray:
+def _morph(doc: _Doc, node: dict, prim: dict, data: dict[str, np.ndarray], where: str) -> None:
+    """Morph targets at their default weights (the node's ``weights``, else the mesh's):
+    each attribute the targets displace becomes base + sum of weight x displacement, in
+    place in ``data`` (glTF 2.0, as a viewer shows the file)."""
+    targets = prim.get("targets")
+    if not targets:
+        return
+    mesh = doc.json["meshes"][node["mesh"]]
+    weights = node.get("weights", mesh.get("weights", []))
+    if not isinstance(weights, list) or not isinstance(targets, list):
+        raise SceneDataError(f"{doc.path}: {where}: morph targets and weights must be lists")
+    for k, target in enumerate(targets):
+        w = weights[k] if k < len(weights) else 0.0
+        if isinstance(w, bool) or not isinstance(w, (int, float)) or not math.isfinite(w):
+            raise SceneDataError(f"{doc.path}: {where}: morph weight {k} must be a finite "
+                                 f"number, got {plain(w)}")
+        if w == 0 or not isinstance(target, dict):
+            continue
+        for name, acc in target.items():
+            if name not in data:
+                continue
+            d = _accessor(doc, acc, f"{where}, morph target {k}, {name}").astype(np.float64)
+            if d.shape != data[name].shape:
+                raise SceneDataError(f"{doc.path}: {where}: morph target {k}: {name} has "
+                                     f"shape {d.shape}, the attribute {data[name].shape}")
+            check_finite(str(doc.path), where, f"morph target {k} {name}", d)
+            data[name] = data[name] + w * d
+    for name in ("_ILLUMINANCE_POS", "_ILLUMINANCE_NEG"):
+        if name in data:
+            check_illuminance(str(doc.path), where, name, data[name])
+
+
+def _node_numbers(node: dict, key: str, default: list[float], n: int, label: str
+                  ) -> np.ndarray:
+    """A node's ``matrix`` / ``translation`` / ``rotation`` / ``scale``: n numbers."""
+    v = node.get(key, default)
+    if not (isinstance(v, list) and len(v) == n and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)):
+        raise SceneDataError(f"{label}: {key} must be {n} numbers, got {plain(v)}")
+    return np.array(v, dtype=np.float64)
+
+
+def _node_matrix(node: dict, label: str = "node") -> np.ndarray:
     if "matrix" in node:
-        return np.array(node["matrix"], dtype=np.float64).reshape(4, 4).T
-    t = np.array(node.get("translation", [0, 0, 0]), dtype=np.float64)
-    x, y, z, w = (float(v) for v in node.get("rotation", [0, 0, 0, 1]))
-    s = np.array(node.get("scale", [1, 1, 1]), dtype=np.float64)
+        return _node_numbers(node, "matrix", [], 16, label).reshape(4, 4).T
+    t = _node_numbers(node, "translation", [0, 0, 0], 3, label)
+    x, y, z, w = _node_numbers(node, "rotation", [0, 0, 0, 1], 4, label)
+    q = math.sqrt(x * x + y * y + z * z + w * w)
+    if not 0 < q < math.inf:
+        raise SceneDataError(f"{label}: rotation must be a unit quaternion, got "
+                             f"{plain(node.get('rotation'))}")
+    if abs(q - 1.0) > 1e-6:  # glTF requires unit quaternions: the rotation it means
+        x, y, z, w = x / q, y / q, z / q, w / q  # (one of length 2 would also scale by 4)
+    s = _node_numbers(node, "scale", [1, 1, 1], 3, label)
     r = np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
@@ -149,12 +308,16 @@ def _walk_nodes(doc: _Doc) -> list[tuple[int, np.ndarray]]:
     while stack:
         ni, parent = stack.pop()
         node = doc.get("nodes", ni, "scene graph")
-        m = parent @ _node_matrix(node)
+        m = parent @ _node_matrix(node, f"{doc.path}: node {ni} ({node.get('name', '')!r})")
         if not np.all(np.isfinite(m)):
             raise SceneDataError(f"{doc.path}: node {ni} ({node.get('name', '')!r}): "
                                  "transform has NaN/Inf")
         out.append((ni, m))
-        for c in reversed(node.get("children", [])):
+        children = node.get("children", [])
+        if not isinstance(children, list):
+            raise SceneDataError(f"{doc.path}: node {ni}: children must be a list of node "
+                                 f"indices, got {plain(children)}")
+        for c in reversed(children):
             stack.append((c, m))
     return out
 
@@ -241,12 +404,18 @@ def _materials(doc: _Doc) -> tuple[list[Material], list[int]]:
             tex = bct.get("index")
             t = doc.get("textures", tex, f"{where} baseColorTexture")
             if "source" not in t:
-                raise SceneReferenceError(f"{doc.path}: {where}: texture {tex} has no image source")
+                exts = sorted(t.get("extensions") or {}) if isinstance(t.get("extensions"),
+                                                                       dict) else []
+                raise SceneReferenceError(
+                    f"{doc.path}: {where}: texture {tex} has no image source"
+                    + (f" gpubake can read (only {', '.join(exts)}: export PNG or JPEG "
+                       "textures)" if exts else ""))
             doc.get("images", t["source"], f"{where} texture {tex}")
             if "sampler" in t:
                 doc.get("samplers", t["sampler"], f"{where} texture {tex}")
             if int(bct.get("texCoord", 0)) != 0:
                 raise SceneDataError(f"{doc.path}: {where}: baseColorTexture.texCoord must be 0")
+            texture_transform(str(doc.path), where, bct)  # checked here, applied per primitive
         mats.append(Material(
             name=str(m.get("name", f"material{mi}")), color=color, kd=kd, ktd=ktd,
             self_luminance=sl, texture=None, double_sided=bool(m.get("doubleSided", False))))
@@ -386,8 +555,7 @@ def place_primitive(data: dict[str, np.ndarray], tri: np.ndarray, m: np.ndarray
     if np.linalg.det(m[:3, :3]) < 0:
         flip[:] = True  # a mirroring transform reverses the winding
     if "NORMAL" in data:
-        nmat = np.linalg.inv(m[:3, :3]).T
-        nw = data["NORMAL"] @ nmat.T
+        nw = data["NORMAL"] @ normal_matrix(m).T
         # corner gathers with np.take (~2-3x faster than fancy indexing); the sums and
         # the cross product written out are np.sum's and np.cross's own arithmetic
         c0, c1, c2 = (np.take(pw, tri[:, k], axis=0) for k in range(3))
@@ -515,11 +683,29 @@ def assemble_scene(path: str, pieces: list[dict[str, np.ndarray]], mesh_of: list
 
 
 def load_gltf(path: str | os.PathLike) -> Scene:
-    """Load and validate a .glb/.gltf scene. See module docstring and SCENE_FORMAT.md."""
-    path = Path(path)
+    """Load and validate a .glb/.gltf scene. See module docstring and SCENE_FORMAT.md.
+
+    Raises a :class:`~gpubake.errors.GpubakeError` for every problem of the file: the
+    checks name file, mesh, attribute and element; JSON whose values have the wrong
+    types where no check looks (a list where an object belongs...) is a
+    :class:`SceneFileError` too, not Python's error."""
+    try:
+        return _load_gltf(Path(path))
+    except (TypeError, ValueError, AttributeError, KeyError, IndexError) as exc:
+        if isinstance(exc, GpubakeError):
+            raise
+        raise SceneFileError(
+            f"{path}: malformed glTF ({type(exc).__name__}: {exc}); the Khronos glTF "
+            "validator (npx gltf-validator FILE) names the broken property") from None
+
+
+def _load_gltf(path: Path) -> Scene:
     doc = read_container(path)
     where_file = str(doc.path)
+    check_extensions(doc)
     mats, tex_of = _materials(doc)
+    uv_xf = [texture_transform(where_file, "", (m.get("pbrMetallicRoughness") or {}).get(
+        "baseColorTexture") or {}) for m in doc.json.get("materials", [])]
     default_mat = None
     walked = _walk_nodes(doc)
 
@@ -542,12 +728,25 @@ def load_gltf(path: str | os.PathLike) -> Scene:
         data = {}
         for name in ATTRIBUTES:
             if name in attrs:
-                arr = _accessor(doc, attrs[name], f"{where}, attribute {name}")
+                label = f"{where}, attribute {name}"
+                if name.startswith("_ILLUMINANCE"):
+                    ctype = doc.get("accessors", attrs[name], label).get("componentType")
+                    if ctype != 5126:
+                        raise SceneDataError(f"{doc.path}: {where}: attribute {name} must be "
+                                             f"float (componentType 5126), got {ctype!r}")
+                arr = _accessor(doc, attrs[name], label)
                 data[name] = check_attribute(where_file, where, name, arr)
+        _morph(doc, node, prim, data, where)
         tri = check_primitive(where_file, where, data, read_indices(doc, prim, where))
+        if "COLOR_0" in attrs:
+            skipped.append(f"{where}: vertex colours (COLOR_0) ignored: colours come from "
+                           "the material (baseColorFactor and texture)")
         if "material" in prim:
             mi = prim["material"]
             doc.get("materials", mi, where)
+            if uv_xf[mi] is not None and "TEXCOORD_0" in data:
+                uv = data["TEXCOORD_0"]  # KHR_texture_transform: the texture's placement
+                data["TEXCOORD_0"] = uv @ uv_xf[mi][:, :2].T + uv_xf[mi][:, 2]
         else:
             if default_mat is None:
                 default_mat = len(mats)
@@ -570,7 +769,9 @@ def load_gltf(path: str | os.PathLike) -> Scene:
             has_e_neg="_ILLUMINANCE_NEG" in data))
         first += t
     if not infos:
-        raise SceneDataError(f"{doc.path}: the scene has no triangle primitives")
+        why = f" ({'; '.join(skipped[:3])}{'; ...' if len(skipped) > 3 else ''})" \
+            if skipped else ""
+        raise SceneDataError(f"{doc.path}: the scene has no triangle primitives{why}")
     # textures: decode only those used by some material
     textures = []
     remap: dict[int, int] = {}

@@ -57,8 +57,9 @@ def decode_image(data: bytes, ext: str) -> np.ndarray:
     config.attribute("oiio:UnassociatedAlpha", 1)
     with image_file(data, ext) as tmp:
         inp = oiio.ImageInput.open(tmp, config)
-        if inp is None:
-            raise ValueError(oiio.geterror() or "unknown image format")
+        if inp is None:  # OpenImageIO names the temporary file: the caller names the image
+            raise ValueError((oiio.geterror() or "unknown image format").replace(
+                f'"{tmp}"', "it").replace(tmp, "it"))
         try:
             spec = inp.spec()
             if spec.width * spec.height > MAX_TEXTURE_PIXELS:
@@ -67,7 +68,8 @@ def decode_image(data: bytes, ext: str) -> np.ndarray:
             fmt = spec.format.basetype
             px = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
             if px is None:
-                raise ValueError(inp.geterror() or "read failed (truncated image?)")
+                raise ValueError((inp.geterror() or "read failed (truncated image?)").replace(
+                    tmp, "it"))
             cs = spec.get_string_attribute("oiio:ColorSpace", "").lower()
         finally:
             inp.close()

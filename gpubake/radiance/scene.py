@@ -152,8 +152,7 @@ def face_sides(pw: np.ndarray, tri: np.ndarray, m: np.ndarray,
         flip[:] = True
     nw = None
     if normals_local is not None:
-        nmat = np.linalg.inv(m[:3, :3]).T
-        nw = normals_local @ nmat.T
+        nw = normals_local @ G.normal_matrix(m).T
         vn = nw[tri].sum(axis=1)
         gn = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
         if flip.any():
@@ -290,6 +289,7 @@ def read_scene(path: str | Path) -> LightScene:
     path = Path(path)
     doc = read_container(path)
     where_file = str(doc.path)
+    G.check_extensions(doc)
     materials = _sim_materials(doc)
     default = len(materials) - 1
     walked = G._walk_nodes(doc)
@@ -318,6 +318,7 @@ def read_scene(path: str | Path) -> LightScene:
             if name in attrs:
                 arr = G._accessor(doc, attrs[name], f"{where}, attribute {name}")
                 data[name] = G.check_attribute(where_file, where, name, arr)
+        G._morph(doc, node, prim, data, where)  # the shape the bake will load
         tri = G.check_primitive(where_file, where, data, G.read_indices(doc, prim, where))
         mi = prim.get("material")
         if mi is not None:
