@@ -234,3 +234,16 @@ def test_an_undecodable_image_is_named_not_its_temporary_file(tmp_path):
     with pytest.raises(SceneFileError, match=r"image 0 \(texture 0\): cannot decode image") as e:
         load_gltf(write_glb(tmp_path / "i.glb", doc, blob))
     assert "/proc/self/fd" not in str(e.value) and "/tmp/" not in str(e.value).split(":", 1)[1]
+
+
+def test_an_emissive_material_without_self_luminance_is_named(tmp_path):
+    """Blender writes a lamp's emission as emissiveFactor; the scene format takes the
+    self-luminance from extras.self_luminance: the unused emission is named."""
+    doc, blob = triangle_doc()
+    doc["materials"][0]["emissiveFactor"] = [1.0, 0.9, 0.8]
+    s = load_gltf(write_glb(tmp_path / "e.glb", doc, blob))
+    assert s.materials[0].self_luminance == (0.0, 0.0, 0.0)
+    assert [w for w in s.skipped_primitives if "emissiveFactor ignored" in w]
+    doc["materials"][0]["extras"]["self_luminance"] = [5, 5, 5]
+    s = load_gltf(write_glb(tmp_path / "f.glb", doc, blob))
+    assert not [w for w in s.skipped_primitives if "emissiveFactor" in w]

@@ -713,6 +713,12 @@ def _load_gltf(path: Path) -> Scene:
     material_of: list[int] = []
     infos: list[MeshInfo] = []
     skipped: list[str] = []
+    for mi, m in enumerate(doc.json.get("materials", [])):
+        ef = m.get("emissiveFactor")
+        if (isinstance(ef, list) and any(isinstance(v, (int, float)) and v > 0 for v in ef)
+                and "self_luminance" not in (m.get("extras") or {})):
+            skipped.append(f"material {mi} ({m.get('name', '')!r}): emissiveFactor ignored: "
+                           "self-luminance comes from extras.self_luminance (cd/m2)")
     first = 0
     used_tex: dict[int, int] = {}
     for ni, m, mesh_i, mname, pi, prim, where in node_primitives(doc, walked):
