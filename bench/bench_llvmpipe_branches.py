@@ -3,7 +3,8 @@
     python bench/bench_llvmpipe_branches.py [--size 2048] [--repeat 9]
 
 A 2048² RGBA32F full-screen pass whose fragment shader runs 40 chained double
-divisions and square roots under ``if (cond)`` (or after ``if (!cond) discard;``), for
+divisions and square roots under ``if (cond)`` (or after ``if (!cond) discard;``, or as
+the body of a loop that runs once where ``cond`` holds, none times elsewhere), for
 conditions true for every fragment, for none, for one column in 64 and in 1024, and a
 version without the block. On a GPU (and in a renderer that jumps over blocks no lane
 takes) the never-true versions cost what the one without the block costs; Mesa 22.3's
@@ -35,11 +36,16 @@ CONDS = {"every fragment": "c.x >= 0.0", "none": "c.x < -1.0",
          "one column in 64": "(int(c.x) & 63) == 0", "one column in 1024": "(int(c.x) & 1023) == 5"}
 
 
+MODES = ("if", "discard", "loop")
+
+
 def fragment(cond: str | None, mode: str) -> str:
     if cond is None:
         body = ""
     elif mode == "if":
         body = f"    if ({cond}) {{\n{HEAVY}    }}\n"
+    elif mode == "loop":  # a loop's exit is a real branch in llvmpipe: is its body skipped?
+        body = f"    for (int k = 0; k < (({cond}) ? 1 : 0); ++k) {{\n{HEAVY}    }}\n"
     else:
         body = f"    if (!({cond})) discard;\n{HEAVY}"
     return ("#version 450 core\nout vec4 o;\nuniform float u;\nvoid main() {\n"
@@ -55,7 +61,7 @@ def run(size: int, repeat: int) -> list[tuple[str, float]]:
     tex = ctx.texture((size, size), 4, dtype="f4")
     fbo = ctx.framebuffer([tex])
     cases = [("no block", None, "if")] + [
-        (f"{mode}, taken by {name}", cond, mode) for mode in ("if", "discard")
+        (f"{mode}, taken by {name}", cond, mode) for mode in MODES
         for name, cond in CONDS.items()]
     progs = []
     for label, cond, mode in cases:

@@ -111,7 +111,10 @@ def atomic_path(path: str | os.PathLike, *, mode: int | None = None) -> Iterator
     root, ext = os.path.splitext(os.path.basename(path))
     with writing(path):
         os.makedirs(folder, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{root}.", suffix=f".tmp{ext}", dir=folder)
+        # a short, bounded prefix: a name near the file system's 255 bytes must not fail
+        # for its temporary file's longer one
+        fd, tmp = tempfile.mkstemp(prefix=f".{_short(root)}.", suffix=f".tmp{ext[:16]}",
+                                   dir=folder)
         os.close(fd)
     try:
         with writing(path):
@@ -330,9 +333,20 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
+def _short(name: str, limit: int = 64) -> str:
+    """``name`` as part of a temporary name: itself when short, else its start and a hash
+    of the whole (the same for the same name: :func:`sweep` finds a bake's leftovers)."""
+    raw = os.fsencode(name)
+    if len(raw) <= limit:
+        return name
+    digest = hashlib.sha1(raw).hexdigest()[:10]
+    return os.fsdecode(raw[:limit // 2]).encode("utf-8", "surrogateescape").decode(
+        "utf-8", "ignore") + "~" + digest
+
+
 def _owner_pid(name: str, outdir_name: str, kind: str) -> int | None:
     """The process id in a ``.NAME.KIND-PID-TAG`` (or older ``.NAME.KIND-PID``) name."""
-    rest = name[len(f".{outdir_name}.{kind}-"):]
+    rest = name[len(f".{_short(outdir_name)}.{kind}-"):]
     pid = rest.split("-", 1)[0]
     return int(pid) if pid.isdigit() else None
 
@@ -345,7 +359,7 @@ def sweep(outdir: str | os.PathLike) -> list[Path]:
     if not outdir.parent.is_dir():
         return removed
     for kind in ("partial", "old"):
-        for left in outdir.parent.glob(f".{glob.escape(outdir.name)}.{kind}-*"):
+        for left in outdir.parent.glob(f".{glob.escape(_short(outdir.name))}.{kind}-*"):
             pid = _owner_pid(left.name, outdir.name, kind)
             if pid is not None and pid != os.getpid() and not _pid_alive(pid):
                 shutil.rmtree(left, ignore_errors=True)
@@ -356,7 +370,7 @@ def sweep(outdir: str | os.PathLike) -> list[Path]:
 def _sibling(outdir: Path, kind: str) -> Path:
     """A name beside ``outdir`` no other bake uses: ``.NAME.KIND-PID-TAG`` (the process id
     for :func:`sweep`, a random tag for bakes of one process on several threads)."""
-    return outdir.parent / f".{outdir.name}.{kind}-{os.getpid()}-{secrets.token_hex(4)}"
+    return outdir.parent / f".{_short(outdir.name)}.{kind}-{os.getpid()}-{secrets.token_hex(4)}"
 
 
 def stage_dir(outdir: str | os.PathLike) -> Path:

@@ -475,3 +475,19 @@ def test_material_switches_and_wraps_are_checked():
     with pytest.raises(gpubake.SceneDataError, match=r"material 0 \('m'\): texture must be "
                                                      r"an image path .*got bytes$"):
         gpubake.Scene.from_arrays(**b, uv0=uv, material=gpubake.Material("m", texture=b"t.png"))
+
+
+def test_names_near_the_file_system_limit_stage_and_sweep(tmp_path):
+    """An output folder or file whose name is near 255 bytes: its staging folder and
+    temporary files have bounded names (they were the name plus ~25 bytes: "File name too
+    long"), and a dead bake's leftovers under such a name are still swept."""
+    from gpubake.outdir import stage_dir, sweep, write_bytes_atomic
+
+    out = tmp_path / ("y" * 250)
+    stage = stage_dir(out)
+    assert stage.is_dir() and len(stage.name) < 120
+    write_bytes_atomic(stage / ("z" * 250 + ".x3d"), b"x")
+    assert (stage / ("z" * 250 + ".x3d")).read_bytes() == b"x"
+    dead = stage.with_name(stage.name.replace(f"-{os.getpid()}-", "-999999999-"))
+    stage.rename(dead)
+    assert sweep(out) == [dead] and not dead.exists()

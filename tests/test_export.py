@@ -629,3 +629,93 @@ def test_packed_keys_keep_the_rows_order_and_equality(scale):
     assert np.array_equal(want, got)
     srt, ks = rows[want], np.stack([k[want] for k in keys], axis=1)
     assert np.array_equal((srt[1:] != srt[:-1]).any(axis=1), (ks[1:] != ks[:-1]).any(axis=1))
+
+
+# ---------------------------------------------------------------- names, titles, far scenes
+def test_glb_far_from_the_origin_keeps_float32_precision(rand, tmp_path):
+    """A scene 10^6 m from the origin (georeferenced): its .glb vertices are measured from
+    the centre of its bounds (the nodes' translation), not stored absolute as float32,
+    which put them on a 6 - 12 cm grid there."""
+    import dataclasses
+    import shutil
+
+    folder, mesh = rand
+    for f in mesh.page_files:
+        shutil.copy(os.path.join(folder, f), tmp_path / f)
+    far = dataclasses.replace(mesh, positions=mesh.positions + np.array([1e6, 0.0, 2e6]))
+    path = str(tmp_path / "far.glb")
+    write_glb(path, far, chunk_faces=70)
+    doc, shapes = shapes_from_glb(path)
+    assert {tuple(n["translation"]) for n in doc["nodes"] if "mesh" in n} == {
+        tuple(np.round((far.positions.reshape(-1, 3).min(0) + far.positions.reshape(-1, 3).max(0))
+                       / 2))}
+    assert_same_faces(far, shapes, lambda m: m, 1e-3)  # float32 steps of a ~300 m scene
+    near = str(tmp_path / "near.glb")
+    write_glb(near, mesh, chunk_faces=70)
+    assert not [n for n in read_glb(near)[0]["nodes"] if "translation" in n and "mesh" in n]
+
+
+def test_every_format_names_the_scene_alike_and_xml_stays_well_formed(rand, tmp_path):
+    """The title inside every output is the output stem (room.x3d: it lost '.x3d' in
+    some formats only); a stem that is not UTF-8 shows U+FFFD (the writers failed), and
+    control characters in a name become spaces in XML, which cannot hold them (X3D
+    browsers refused the file); a stem near 255 bytes still writes (its temporary file's
+    name was longer)."""
+    import json
+    import shutil
+    import xml.etree.ElementTree as ET
+
+    from gpubake.exchange.export import export
+
+    folder, mesh = rand
+    import dataclasses
+
+    cam = dataclasses.replace(mesh.camera, name="cam\x01era\x00")
+    mesh = dataclasses.replace(mesh, camera=cam)
+    stems = {"dots": "room.x3d", "latin1": os.fsdecode(b"K\xfcche"), "ctrl": "a\x01b",
+             "long": "x" * 245}
+    want = {"dots": "room.x3d", "latin1": "K\ufffdche", "ctrl": "a b", "long": "x" * 245}
+    for key, stem in stems.items():
+        out = tmp_path / key
+        out.mkdir()
+        for f in mesh.page_files:
+            shutil.copy(os.path.join(folder, f), out / f)
+        formats = ("vrml", "x3d", "gltf", "html") if key != "long" else ("vrml", "x3d")
+        names = export(formats, out, stem, mesh, collision=False)
+        assert all((out / n).is_file() for n in names), names
+        titles = [re.search(r'title "(.*?)"', (out / f"{stem}.wrl").read_text()).group(1),
+                  re.search(r'title "(.*?)"', (out / f"{stem}.x3dv").read_text()).group(1)]
+        root = ET.parse(out / f"{stem}.x3d").getroot()  # well-formed
+        titles.append(root.find(".//WorldInfo").get("title"))
+        assert root.find(".//Viewpoint").get("description") == "cam era "
+        assert root.find(".//Collision").get("enabled") == "false"  # --no-collision too
+        assert "Collision" in (out / f"{stem}.x3dv").read_text()
+        if "gltf" in formats:
+            titles.append(read_glb(str(out / f"{stem}.glb"))[0]["scenes"][0]["name"])
+            page = (out / "index.html").read_text(encoding="utf-8")
+            config = re.search(r'id="gpubake-config">(.*?)</script>', page, re.S).group(1)
+            titles.append(json.loads(config)["title"])
+        assert set(titles) == {want[key]}, (key, titles)
+
+
+def test_a_camera_without_up_looking_along_the_up_axis_gets_one():
+    """A file's camera that names no up vector (extras.camera; the scene's up axis,
+    +Z turned with --up z) may look straight down: a plan view. It is accepted and the
+    writers choose the image's top (-Z, or +X when the view runs along Z); an up the
+    file gives along the view is refused when the scene is built."""
+    from gpubake.errors import SceneDataError
+    from gpubake.exchange.gltf import check_camera
+    from gpubake.exchange.upaxis import turn_camera
+
+    down = Camera((0.0, 5.0, 0.0), (0.0, 0.0, 0.0), (0.0, 1.0, 0.0), 0.9, up_default=True)
+    check_camera("f.glb", down)
+    right, up, fwd = C.camera_frame(down)
+    assert np.allclose(fwd, [0, -1, 0]) and np.allclose(up, [0, 0, -1])
+    assert abs(np.dot(right, up)) < 1e-12 and abs(np.dot(up, fwd)) < 1e-12
+    # +Z up file, plan view: turned, the up stays a default and the frame exists
+    zdown = Camera((0.0, 0.0, 5.0), (0.0, 0.0, 0.0), (0.0, 1.0, 0.0), 0.9, up_default=True)
+    turned = turn_camera(zdown, "z")
+    assert turned.up_default and np.allclose(C.camera_frame(turned)[2], [0, -1, 0])
+    given = Camera((0.0, 5.0, 0.0), (0.0, 0.0, 0.0), (0.0, 1.0, 0.0), 0.9)
+    with pytest.raises(SceneDataError, match="the up vector is zero or along the view"):
+        check_camera("f.glb", given)

@@ -303,6 +303,14 @@ def welded_shapes(
     return list(ordered_map(one, shape_chunks(mesh, chunk_faces)))
 
 
+def xml_safe(text: str) -> str:
+    """``text`` without the characters XML 1.0 cannot hold (C0 controls but tab, LF and
+    CR; U+FFFE, U+FFFF; lone surrogates): each becomes a space (an .x3d with one is not
+    well-formed: X3D browsers refuse the whole file)."""
+    return "".join(" " if (ord(ch) < 0x20 and ch not in "\t\n\r") or ch in "\ufffe\uffff"
+                   or 0xD800 <= ord(ch) <= 0xDFFF else ch for ch in text)
+
+
 # ---------------------------------------------------------------- cameras
 
 
@@ -320,6 +328,12 @@ def camera_frame(cam: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     up = np.asarray(cam.up, dtype=np.float64)
     right = np.cross(fwd, up)
     rn = np.linalg.norm(right)
+    if not rn > 1e-9 * max(np.linalg.norm(up), 1e-300) and cam.up_default:
+        # no up given and the view along the up axis (a plan view): the image's top is
+        # -Z (glTF's forward), or +X when the view runs along Z
+        up = np.array([0.0, 0.0, -1.0]) if abs(fwd[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+        right = np.cross(fwd, up)
+        rn = np.linalg.norm(right)
     if not rn > 1e-9 * max(np.linalg.norm(up), 1e-300):
         raise ValueError(f"camera {cam.name!r}: up is parallel to the view direction")
     right /= rn
@@ -405,7 +419,14 @@ def url_of(file_name: str) -> str:
     """Relative URL of a page file (path separators to '/', unsafe characters %-escaped)."""
     from urllib.parse import quote
 
-    return quote(file_name.replace(os.sep, "/"), safe="/._-~")
+    # the name's bytes as the file system holds them (a name that is not UTF-8 too)
+    return quote(os.fsencode(file_name.replace(os.sep, "/")), safe="/._-~")
+
+
+def display_name(name: str) -> str:
+    """A file name as text (bytes that are not UTF-8, which Python keeps as lone
+    surrogates, shown as U+FFFD): for titles and comments inside files."""
+    return name.encode("utf-8", "surrogateescape").decode("utf-8", "replace")
 
 
 # ---------------------------------------------------------------- scene-level values

@@ -12,9 +12,17 @@ from collections.abc import Callable
 from pathlib import Path
 
 from ..stages import ExportMesh
+from .common import display_name, xml_safe
 
 # every shape is solid: two-sided surfaces whose sides differ are separate reversed faces
 _SOLID = True
+
+
+def title(stem: str) -> str:
+    """The scene's name inside its files (every format the same): the output stem, bytes
+    of a file name that are not UTF-8 shown as U+FFFD (the files themselves keep their
+    name), and no character XML 1.0 forbids (control characters become spaces)."""
+    return xml_safe(display_name(stem))
 
 
 def _vrml(folder: Path, stem: str, mesh: ExportMesh, *, gzip: bool = False,
@@ -23,26 +31,30 @@ def _vrml(folder: Path, stem: str, mesh: ExportMesh, *, gzip: bool = False,
 
     ext = ".wrz" if gzip else ".wrl"
     return write_vrml(str(folder / f"{stem}{ext}"), mesh, gzip=gzip, collision=collision,
-                      solid=_SOLID)
+                      solid=_SOLID, scene_name=title(stem))
 
 
-def _x3dv(folder: Path, stem: str, mesh: ExportMesh, **_: object) -> list[str]:
+def _x3dv(folder: Path, stem: str, mesh: ExportMesh, *, collision: bool = True,
+          **_: object) -> list[str]:
     from .x3d import write_x3d
 
-    return write_x3d(str(folder / f"{stem}.x3dv"), mesh, encoding="classic", solid=_SOLID)
+    return write_x3d(str(folder / f"{stem}.x3dv"), mesh, encoding="classic", solid=_SOLID,
+                     collision=collision, scene_name=title(stem))
 
 
-def _x3d(folder: Path, stem: str, mesh: ExportMesh, **kw: object) -> list[str]:
+def _x3d(folder: Path, stem: str, mesh: ExportMesh, *, collision: bool = True,
+         **kw: object) -> list[str]:
     from .x3d import write_x3d
 
-    return [*_x3dv(folder, stem, mesh, **kw),
-            *write_x3d(str(folder / f"{stem}.x3d"), mesh, encoding="xml", solid=_SOLID)]
+    return [*_x3dv(folder, stem, mesh, collision=collision, **kw),
+            *write_x3d(str(folder / f"{stem}.x3d"), mesh, encoding="xml", solid=_SOLID,
+                       collision=collision, scene_name=title(stem))]
 
 
 def _glb(folder: Path, stem: str, mesh: ExportMesh, **_: object) -> list[str]:
     from .gltf_out import write_glb
 
-    return write_glb(str(folder / f"{stem}.glb"), mesh, solid=_SOLID)
+    return write_glb(str(folder / f"{stem}.glb"), mesh, solid=_SOLID, scene_name=title(stem))
 
 
 def _html(folder: Path, stem: str, mesh: ExportMesh, *, written: tuple[str, ...] = (),
@@ -52,7 +64,8 @@ def _html(folder: Path, stem: str, mesh: ExportMesh, *, written: tuple[str, ...]
 
     scene = [] if page_scene(written) else [os.path.basename(n)
                                             for n in _vrml(folder, stem, mesh, **kw)]
-    return [*scene, *write_viewer(folder, stem, [*written, *scene], assets=viewer_assets)]
+    return [*scene, *write_viewer(folder, stem, [*written, *scene], assets=viewer_assets,
+                                  title=title(stem))]
 
 
 Exporter = Callable[..., list[str]]
@@ -74,4 +87,4 @@ def export(formats: tuple[str, ...], folder: Path, stem: str, mesh: ExportMesh, 
     return list(dict.fromkeys(written))
 
 
-__all__ = ["EXPORTERS", "FORMATS", "export"]
+__all__ = ["EXPORTERS", "FORMATS", "export", "title"]

@@ -619,7 +619,10 @@ def check_camera(path: str, cam: Camera | None) -> Camera | None:
     if not np.linalg.norm(view) > 0:
         raise SceneDataError(f"{where}: the target is the position (no view direction)")
     across = np.linalg.norm(np.cross(view / np.linalg.norm(view), vec["up"]))
-    if not across > 1e-9 * max(float(np.linalg.norm(vec["up"])), 1e-300):
+    # an up the file did not give (the scene's up axis, turned with --up z) may lie along
+    # the view, as in a plan view: the writers then choose one (camera_frame)
+    if not cam.up_default and not across > 1e-9 * max(float(np.linalg.norm(vec["up"])),
+                                                       1e-300):
         raise SceneDataError(f"{where}: the up vector is zero or along the view direction")
     for name, ok, want in (("yfov_rad", lambda x: 0 < x < math.pi, "in (0, pi) radians"),
                            ("aspect", lambda x: 0 < x < math.inf, "finite and > 0")):

@@ -193,7 +193,8 @@ def copy_assets(folder: Path, assets: Sequence[Asset], root: str | os.PathLike) 
 
 # ---------------------------------------------------------------- the exporter
 def write_viewer(folder: str | os.PathLike, stem: str, written: Sequence[str], *,
-                 assets: str | os.PathLike | None = None) -> list[str]:
+                 assets: str | os.PathLike | None = None, title: str | None = None
+                 ) -> list[str]:
     """Write the page for the scene files ``written`` by the other formats of the same bake
     (see :func:`page_scene`), with the offline copies from the npm folder ``assets`` (None:
     the CDN); the names of every file it wrote."""
@@ -204,12 +205,19 @@ def write_viewer(folder: str | os.PathLike, stem: str, written: Sequence[str], *
     viewer, scene = shown
     copied = copy_assets(folder, page_assets(viewer, scene), assets) if assets else []
     legend = LEGEND if (folder / LEGEND).is_file() else None
-    text = page_html(viewer, scene, title=stem, legend=legend, local=bool(assets))
+    text = page_html(viewer, scene, title=stem if title is None else title, legend=legend,
+                     local=bool(assets))
     write_bytes_atomic(folder / PAGE, text.encode("utf-8"))
     return [*copied, PAGE]
 
 
 # ---------------------------------------------------------------- the page
+def display_name(name: str) -> str:
+    from .common import display_name as text
+
+    return text(name)
+
+
 def _url(name: str) -> str:
     from .common import url_of
 
@@ -246,7 +254,7 @@ def page_html(viewer: str, scene: str, *, title: str, legend: str | None = None,
     gen = _html.escape(config["generator"])
     source = "local copies" if local else f"from {CDN}"
     return f"""<!DOCTYPE html>
-<!-- {gen}: viewer page of {_html.escape(scene)} ({credit}, {source}) -->
+<!-- {gen}: viewer page of {_html.escape(display_name(scene))} ({credit}, {source}) -->
 <html lang="en">
 <head>
 <meta charset="utf-8">
@@ -272,7 +280,7 @@ def page_html(viewer: str, scene: str, *, title: str, legend: str | None = None,
 </div>
 {legend_img}
 <noscript><p id="gpubake-noscript">This page needs JavaScript and WebGL. The scene is
-<a href="{_html.escape(_url(scene))}">{_html.escape(scene)}</a>.</p></noscript>
+<a href="{_html.escape(_url(scene))}">{_html.escape(display_name(scene))}</a>.</p></noscript>
 <script type="module">
 {_COMMON_JS}
 {script}

@@ -49,10 +49,10 @@ def turn_camera(cam: Camera | None, up: str) -> Camera | None:
         x, y, z = (float(c) for c in v)
         return (x, z, 0.0 - y)
 
-    # a camera that named no up vector has the file's up axis: +Z here (turned: +Y)
+    # a camera that named no up vector has the file's up axis: +Z here (turned: +Y); it
+    # stays a default (a plan view along it gets the writers' choice, camera_frame)
     cam_up = (0.0, 0.0, 1.0) if cam.up_default else cam.up
-    return replace(cam, position=turn(cam.position), target=turn(cam.target), up=turn(cam_up),
-                   up_default=False)
+    return replace(cam, position=turn(cam.position), target=turn(cam.target), up=turn(cam_up))
 
 
 def turn_scene(scene: Scene, up: str) -> Scene:

@@ -102,7 +102,7 @@ def xml_text(
         f"shapes {len(shapes)}",
         f"pages {len(mesh.page_files)}",
     )
-    yield f"<WorldInfo title={quoteattr(scene_name)} info={quoteattr(info)}/>\n"
+    yield f"<WorldInfo title={quoteattr(C.xml_safe(scene_name))} info={quoteattr(info)}/>\n"
     nav = C.nav_params(extent)
     kind = "WALK" if collision else "FLY"
     yield (
@@ -116,7 +116,7 @@ def xml_text(
             f"<Viewpoint position='{C.fmt_vec(v.position, 9)}' "
             f"orientation='{C.fmt_vec(v.axis, 9)} {C.fmt_float(v.angle, 9)}' "
             f"fieldOfView='{C.fmt_float(v.field_of_view, 9)}' "
-            f"description={quoteattr(v.description)}/>\n"
+            f"description={quoteattr(C.xml_safe(v.description))}/>\n"
         )
     yield "<Background skyColor='0 0 0'/>\n"
     if not collision:

@@ -265,10 +265,13 @@ def shapes_from_glb(path):
     for node in doc.get("nodes", []):
         if "mesh" not in node:
             continue
-        assert "matrix" not in node and "translation" not in node and "rotation" not in node
+        # gpubake's mesh nodes at most move their vertices (a scene far from the origin)
+        assert "matrix" not in node and "rotation" not in node and "scale" not in node
+        shift = np.array(node.get("translation", [0.0, 0.0, 0.0]), np.float64)
         for prim in doc["meshes"][node["mesh"]]["primitives"]:
             assert prim.get("mode", 4) == 4
             pos = glb_accessor(doc, binary, prim["attributes"]["POSITION"]).astype(np.float64)
+            pos = pos + shift
             uv = glb_accessor(doc, binary, prim["attributes"]["TEXCOORD_0"]).astype(np.float64)
             idx = glb_accessor(doc, binary, prim["indices"]).astype(np.int64).reshape(-1, 3)
             assert idx.min() >= 0 and idx.max() < len(pos)
