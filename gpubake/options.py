@@ -156,8 +156,8 @@ SPECS: tuple[Spec, ...] = (
          "scripts are copied beside it (offline) instead of loaded from jsDelivr",
          optional=True, metavar="DIR"),
     Spec("gzip", "bool", False, "write .wrz (gzipped VRML) instead of .wrl"),
-    Spec("collision", "bool", True, "wrap VRML shapes in Collision { collide FALSE } "
-         "(faster loading)", cli="--no-collision", negate=True),
+    Spec("collision", "bool", True, "wrap the VRML and X3D shapes in Collision { collide "
+         "FALSE } (faster loading)", cli="--no-collision", negate=True),
     Spec("backend", "str", "gl", "gl: OpenGL bake (default); reference: float64 NumPy "
          "(slow, exact)", choices=BACKENDS),
     Spec("check", "bool", False, "also bake with the reference and add a 'check' block to "
@@ -515,9 +515,9 @@ def _check_rules(o: BakeOptions, given: set[str], style: str = "name") -> None:
     if set_("gzip") and not vrml:
         raise OptionError(f"{lab('gzip')} applies to VRML output; add vrml to "
                           f"{lab('format')}")
-    if set_("collision") and not vrml:
-        raise OptionError(f"{lab('collision')} applies to VRML output; add vrml to "
-                          f"{lab('format')}")
+    if set_("collision") and not (vrml or {"x3d", "x3dv"} & set(o.formats)):
+        raise OptionError(f"{lab('collision')} applies to VRML and X3D output; add vrml or "
+                          f"x3d to {lab('format')}")
     if set_("viewer_assets") and "html" not in o.formats:
         raise OptionError(f"{lab('viewer_assets')} applies to the viewer page; add html to "
                           f"{lab('format')}")

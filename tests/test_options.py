@@ -345,3 +345,11 @@ def test_max_pages_is_a_layout_guard_outside_the_output():
     assert o.layout.max_pages == 0 and o.output_dict() == BakeOptions().output_dict()
     with pytest.raises(OptionError, match=r"^max_pages must be >= 0"):
         build_options({"max_pages": -1}, style="name")
+
+
+def test_no_collision_applies_to_vrml_and_x3d_not_gltf_alone():
+    assert build_options({"format": "x3d", "collision": False}).collision is False
+    assert build_options({"format": "x3dv,gltf", "collision": False}).collision is False
+    with pytest.raises(OptionError, match=r"^collision applies to VRML and X3D output; add "
+                                          r"vrml or x3d to format$"):
+        build_options({"format": "gltf", "collision": False}, style="name")
