@@ -41,7 +41,7 @@ def bake(scene: str | os.PathLike | _Scene, outdir: str | os.PathLike, *,
     opts = build_options(options, style="name")
     # a switch like the options' (overwrite="no" is False, not a truthy string), checked
     # before any work: it decides whether a folder of the user's files may be replaced
-    overwrite = convert(_OVERWRITE, overwrite, "overwrite")
+    overwrite = False if overwrite is None else convert(_OVERWRITE, overwrite, "overwrite")
     if not isinstance(scene, (str, os.PathLike, _Scene)):
         raise TypeError(f"scene must be a path or a gpubake.Scene, not {type(scene).__name__}")
     if not isinstance(outdir, (str, os.PathLike)):

@@ -125,6 +125,25 @@ def texel_need(scene: Scene, opts: LayoutOptions, a3: np.ndarray, dens: np.ndarr
         return a3 * d * d
 
 
+def _shared_once(scene: Scene, need: np.ndarray) -> np.ndarray:
+    """``need`` with every group of triangles of one material and the same illuminance
+    values (both sides, corners in any order) but its least entry set to 0: identical
+    charts -- the only ones the packer shares -- are made of such triangles, so what is
+    left is still a lower bound of the packed texels."""
+    e = np.concatenate([scene.e_pos.reshape(-1, 9), scene.e_neg.reshape(-1, 9)], axis=1)
+    key = np.concatenate([scene.material[:, None].astype(np.float64),
+                          np.sort(e.astype(np.float64), axis=1)], axis=1)
+    _, inv = np.unique(key, axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    with np.errstate(invalid="ignore"):
+        order = np.lexsort((need, inv))  # by group, then by need: each group's least first
+    first = np.ones(order.size, bool)
+    first[1:] = inv[order][1:] != inv[order][:-1]
+    out = np.zeros_like(need)
+    out[order[first]] = need[order[first]]
+    return out
+
+
 def check_texel_need(scene: Scene, opts: LayoutOptions, a3: np.ndarray, dens: np.ndarray
                      ) -> None:
     """Refuse, before any unwrapping, a scene whose surfaces need more than
@@ -132,7 +151,8 @@ def check_texel_need(scene: Scene, opts: LayoutOptions, a3: np.ndarray, dens: np
     scene refused here could not have been laid out within the limit.
 
     Each triangle takes at least its area times its density squared (charts, gutters
-    and second sides only add to it), except where a single face larger than a page has
+    and second sides only add to it; charts the packer shares count once, as
+    :func:`_shared_once` bounds them), except where a single face larger than a page has
     its density capped (:func:`split_charts`): its box's longest side is then scaled to
     the page's usable size ``m``, and since that side is at most the face's longest
     edge ``e`` times the density, the capped density is at least ``m / e``.
@@ -140,10 +160,19 @@ def check_texel_need(scene: Scene, opts: LayoutOptions, a3: np.ndarray, dens: np
     Raises :class:`LayoutError` naming the mesh that needs the most."""
     if opts.max_pages <= 0 or not a3.size:
         return
-    need = texel_need(scene, opts, a3, dens)
-    total = float(need.sum())
+    # NaN (areas or densities that overflowed: coordinates ~1e150 m and more) is no bound
+    need = np.nan_to_num(texel_need(scene, opts, a3, dens), nan=np.inf, posinf=np.inf)
+    with np.errstate(over="ignore"):
+        total = float(need.sum())
     page = float(opts.atlas_size) ** 2
     if total <= opts.max_pages * page:  # NaN and inf (coordinates ~1e19 m and more) fail
+        return
+    # identical charts are packed once (pack_charts' dedupe): they have the same material
+    # and illuminance, so triangles alike in those count once, at the least need of theirs
+    need = _shared_once(scene, need)
+    with np.errstate(over="ignore"):
+        total = float(need.sum())
+    if total <= opts.max_pages * page:
         return
     per_mesh = [float(need[m.first_triangle:m.first_triangle + m.triangle_count].sum())
                 for m in scene.meshes]

@@ -35,6 +35,7 @@ import os
 import secrets
 import shutil
 import tempfile
+import threading
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import IO, Any
@@ -296,8 +297,9 @@ def check_target(outdir: str | os.PathLike, *, overwrite: bool = False,
         raise OptionError(f"{flag} {shown}: refusing to replace the root folder")
     cwd = Path.cwd().resolve()
     if contains(target, cwd):
+        example = f", e.g. {flag} out" if flag.startswith("-") else ""
         raise OptionError(f"{flag} {shown}: refusing to replace the current folder or one "
-                          f"above it; choose a new folder, e.g. {flag} out")
+                          f"above it; choose a new folder{example}")
     home = Path.home().resolve() if os.environ.get("HOME") else None
     if home is not None and contains(target, home):
         raise OptionError(f"{flag} {shown}: refusing to replace your home folder or one "
@@ -421,11 +423,16 @@ def committed_since(count: int) -> tuple[Path, ...]:
     return tuple(_COMMITTED)[len(_COMMITTED) - n:] if n > 0 else ()
 
 
+#: commits of this process one at a time: two bakes of one output on two threads may
+#: both find it missing (or both move it aside) between the test and the rename
+_COMMIT_LOCK = threading.Lock()
+
+
 def commit_dir(tmp: Path, outdir: Path) -> None:
     """Move the finished folder into place. Where the kernel can swap two folders in one
     step the output path always holds a complete output (the previous one, then the new
     one); elsewhere there is a moment with none, never a mix."""
-    with writing(outdir):
+    with _COMMIT_LOCK, writing(outdir):
         if outdir.exists():
             if _exchange(tmp, outdir):
                 _committed(outdir)

@@ -22,7 +22,7 @@ from .check import CheckAccumulator
 from .colour import CHROMATICITIES
 from .colour_driver import Colourer
 from .exchange.export import export
-from .exchange.gltf import load_gltf
+from .exchange.gltf import check_camera, load_gltf
 from .exchange.html import check_viewer_assets
 from .exchange.images import EXR_WHITE_LUMINANCE, exr_luminance_header, write_image
 from .exchange.upaxis import turn_scene
@@ -194,6 +194,7 @@ def bake(scene_path: str | os.PathLike | Scene, outdir: str | os.PathLike,
         scene = load_gltf(scene_path)  # validates everything before any work
     else:
         scene = given  # validated when it was built
+    check_camera(str(scene.path), scene.camera)  # a Scene edited after it was built too
     scene = turn_scene(scene, opts.up)  # --up z: turned once, every output +Y up
     if opts.fc_quantity == "illuminance":  # false colours of E: neutral materials
         scene = illuminance_scene(scene)

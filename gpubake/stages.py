@@ -159,6 +159,7 @@ class Scene:
     degenerate_3d: int = 0
     degenerate_uv0: int = 0
     skipped_primitives: tuple[str, ...] = ()
+    notes: tuple[str, ...] = ()  # what of the file was read and is not used (COLOR_0...)
     source_files: tuple[str, ...] = ()
 
     @property

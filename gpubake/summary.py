@@ -33,6 +33,7 @@ def scene_summary(scene: Scene) -> dict:
         "degenerate_triangles_3d": scene.degenerate_3d,
         "degenerate_triangles_uv0": scene.degenerate_uv0,
         "skipped_primitives": list(scene.skipped_primitives),
+        "notes": list(scene.notes),
         "illuminance_pos_lux": [float(scene.e_pos.min()), float(scene.e_pos.max())],
         "illuminance_neg_lux": [float(scene.e_neg.min()), float(scene.e_neg.max())],
         "bounds_m": [scene.positions.reshape(-1, 3).min(0).tolist(),

@@ -491,3 +491,54 @@ def test_names_near_the_file_system_limit_stage_and_sweep(tmp_path):
     dead = stage.with_name(stage.name.replace(f"-{os.getpid()}-", "-999999999-"))
     stage.rename(dead)
     assert sweep(out) == [dead] and not dead.exists()
+
+
+def test_two_commits_of_one_missing_output_do_not_collide(tmp_path, monkeypatch):
+    """Two bakes of one process finishing together into an output that does not exist
+    yet: both may find it missing before either renames (the second rename failed,
+    "Directory not empty"); commits are taken one at a time."""
+    import threading
+    import time
+    from pathlib import Path
+
+    from gpubake.outdir import commit_dir, stage_dir
+
+    out = tmp_path / "new"
+    stages = [stage_dir(out), stage_dir(out)]
+    for i, st in enumerate(stages):
+        (st / "report.json").write_text(str(i))
+    real = Path.exists
+
+    def slow_exists(self, *a, **k):
+        got = real(self, *a, **k)
+        if self == out:
+            time.sleep(0.2)  # the window between the test and the rename, widened
+        return got
+
+    monkeypatch.setattr(Path, "exists", slow_exists)
+    errors = []
+
+    def commit(st):
+        try:
+            commit_dir(st, out)
+        except Exception as exc:  # noqa: BLE001 - asserted below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=commit, args=(st,)) for st in stages]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(30)
+    assert errors == [] and (out / "report.json").read_text() in ("0", "1")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["new"]
+
+
+def test_a_camera_edited_into_a_built_scene_is_checked_before_any_work(tmp_path):
+    import dataclasses
+
+    scene = gpubake.Scene.from_arrays(**_base())
+    bad = dataclasses.replace(scene, camera=gpubake.Camera(
+        position=(0, 1, 0), target=(0, 0, 0), up=(0, 1, 0), yfov_rad=0.8))
+    with pytest.raises(gpubake.SceneDataError, match="the up vector is zero or along"):
+        gpubake.bake(bad, tmp_path / "o", quiet=True, backend="reference")
+    assert not (tmp_path / "o").exists()

@@ -719,3 +719,15 @@ def test_a_camera_without_up_looking_along_the_up_axis_gets_one():
     given = Camera((0.0, 5.0, 0.0), (0.0, 0.0, 0.0), (0.0, 1.0, 0.0), 0.9)
     with pytest.raises(SceneDataError, match="the up vector is zero or along the view"):
         check_camera("f.glb", given)
+
+
+def test_text_utf8_cannot_hold_is_replaced_in_vrml(rand, tmp_path):
+    """A camera named with a JSON escape of a lone surrogate ("\\ud800") loads; its VRML
+    string shows U+FFFD (the writer failed after the bake)."""
+    import dataclasses
+
+    folder, mesh = rand
+    mesh = dataclasses.replace(mesh, camera=dataclasses.replace(mesh.camera, name="c\ud800"))
+    path = os.path.join(folder, "sur.wrl")
+    write_vrml(path, mesh)
+    assert 'description "c\ufffd"' in open(path, encoding="utf-8").read()

@@ -391,12 +391,39 @@ def test_the_texel_need_is_a_lower_bound_of_the_layout(tmp_path, room_path):
                                                                         max_pages=0)))
     cases.append((_scene(tmp_path, size=(10.0, 10.0)),
                   L.LayoutOptions(texel_size=0.001, atlas_size=256)))
+    cases.append((_copies(tmp_path), L.LayoutOptions(texel_size=0.005, atlas_size=256,
+                                                     max_pages=0)))
     for scene, opts in cases:
         a3 = L._tri_area3(scene.positions)
-        need = L.texel_need(scene, opts, a3, L.triangle_density(scene, opts, a3)).sum()
+        need = L.texel_need(scene, opts, a3, L.triangle_density(scene, opts, a3))
+        shared = L._shared_once(scene, need).sum()
         lay = L.make_layout(scene, opts)
-        boxes = float((lay.chart_rect[:, 2].astype(float) * lay.chart_rect[:, 3]).sum())
-        assert 0 < need <= boxes, (opts, need, boxes)
+        packed = lay.chart_rep == np.arange(lay.chart_rep.size)  # shared charts: once
+        rect = lay.chart_rect[packed].astype(float)
+        boxes = float((rect[:, 2] * rect[:, 3]).sum())
+        assert 0 < shared <= boxes and shared <= need.sum(), (opts, shared, boxes)
+
+
+def _copies(tmp_path, n=40):
+    """n identical, identically lit 1 m quads with their own TEXCOORD_1: the packer bakes
+    one chart for all of them."""
+    pos, tri = quad_grid(2, 2, (1.0, 1.0))
+    e = np.full((len(pos), 3), 100.0)
+    meshes = [MeshSpec(pos + [2.0 * k, 0, 0], tri, e, uv1=pos[:, :2], name=f"q{k}")
+              for k in range(n)]
+    return load_gltf(write_scene(tmp_path / "copies.glb", SceneSpec(meshes=meshes)))
+
+
+def test_shared_charts_are_not_refused_early(tmp_path):
+    """Copies of one chart are packed once: a scene whose copies would fill more pages
+    than --max-pages, but whose one chart fits, is laid out (the texel bound counted each
+    copy: it refused what packs in one page)."""
+    scene = _copies(tmp_path)
+    free = L.make_layout(scene, L.LayoutOptions(texel_size=0.005, atlas_size=256, max_pages=0))
+    assert free.page_count <= 2
+    lay = L.make_layout(scene, L.LayoutOptions(texel_size=0.005, atlas_size=256,
+                                               max_pages=free.page_count))
+    assert lay.page_count == free.page_count
 
 
 def test_max_pages_counts_the_packed_pages(room_path):

@@ -192,7 +192,8 @@ def test_nodes_as_tools_write_them(tmp_path):
     c0 = add_accessor(doc, blob, np.full((3, 3), 0.5, np.float32), 5126, "VEC3")
     doc["meshes"][0]["primitives"][0]["attributes"]["COLOR_0"] = c0
     s = load_gltf(write_glb(tmp_path / "c.glb", doc, blob))
-    assert any("COLOR_0" in w and "ignored" in w for w in s.skipped_primitives)
+    assert [w for w in s.notes if "COLOR_0" in w and "ignored on 1 primitive" in w]
+    assert not s.skipped_primitives
 
 
 @pytest.mark.parametrize("change, error, match", [
@@ -243,7 +244,7 @@ def test_an_emissive_material_without_self_luminance_is_named(tmp_path):
     doc["materials"][0]["emissiveFactor"] = [1.0, 0.9, 0.8]
     s = load_gltf(write_glb(tmp_path / "e.glb", doc, blob))
     assert s.materials[0].self_luminance == (0.0, 0.0, 0.0)
-    assert [w for w in s.skipped_primitives if "emissiveFactor ignored" in w]
+    assert [w for w in s.notes if "emissiveFactor ignored" in w] and not s.skipped_primitives
     doc["materials"][0]["extras"]["self_luminance"] = [5, 5, 5]
     s = load_gltf(write_glb(tmp_path / "f.glb", doc, blob))
-    assert not [w for w in s.skipped_primitives if "emissiveFactor" in w]
+    assert not [w for w in s.notes if "emissiveFactor" in w]

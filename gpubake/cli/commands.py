@@ -162,7 +162,7 @@ def cmd_info(a: argparse.Namespace) -> int:
     print(f"  illuminance E+: {lo:.4g} .. {hi:.4g} lux")
     lo, hi = s["illuminance_neg_lux"]
     print(f"  illuminance E-: {lo:.4g} .. {hi:.4g} lux")
-    for w in s["skipped_primitives"]:
+    for w in [*s["skipped_primitives"], *s.get("notes", [])]:
         print(f"  warning: {w}")
     return 0
 

@@ -72,7 +72,8 @@ def print_warnings(report: dict, stream=None) -> None:
     """report.json's warnings, one line per kind with a count, on stderr."""
     stream = stream or sys.stderr
     warnings = [*((report.get("layout") or {}).get("warnings") or []),
-                *((report.get("input") or {}).get("skipped_primitives") or [])]
+                *((report.get("input") or {}).get("skipped_primitives") or []),
+                *((report.get("input") or {}).get("notes") or [])]
     for line in warning_lines(warnings):
         stream.write(f"gpubake: warning: {line} (all in report.json)\n")
 

@@ -411,7 +411,9 @@ def atomic_output(path: str, *, gzip: bool = False):
 
 
 def vrml_string(s: str) -> str:
-    """A VRML/X3D classic SFString literal (quotes and backslashes escaped)."""
+    """A VRML/X3D classic SFString literal (quotes and backslashes escaped; text UTF-8
+    cannot hold shown as U+FFFD, :func:`display_name`)."""
+    s = display_name(s)
     return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
@@ -424,9 +426,10 @@ def url_of(file_name: str) -> str:
 
 
 def display_name(name: str) -> str:
-    """A file name as text (bytes that are not UTF-8, which Python keeps as lone
-    surrogates, shown as U+FFFD): for titles and comments inside files."""
-    return name.encode("utf-8", "surrogateescape").decode("utf-8", "replace")
+    """Text that UTF-8 can hold: a file name's bytes that are not UTF-8 (which Python
+    keeps as lone surrogates) and lone surrogates from JSON escapes ("\\ud800") shown
+    as U+FFFD; for names and titles inside files."""
+    return "".join("\ufffd" if 0xD800 <= ord(ch) <= 0xDFFF else ch for ch in name)
 
 
 # ---------------------------------------------------------------- scene-level values

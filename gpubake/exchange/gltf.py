@@ -130,8 +130,9 @@ def texture_transform(path: str, where: str, info: dict) -> np.ndarray | None:
     if int(xf.get("texCoord", 0)) != 0:
         raise SceneDataError(f"{label}: texCoord must be 0 (TEXCOORD_0)")
     c, sn = math.cos(r), math.sin(r)
-    # T R S as Khronos' glTF-Sample-Viewer (and three.js) apply it, the rotation's rows
-    # (cos, sin), (-sin, cos): u' = c sx u + s sy v + ox, v' = -s sx u + c sy v + oy
+    # T R S as Khronos' glTF-Sample-Viewer applies it, the rotation's rows (cos, sin),
+    # (-sin, cos) (three.js turns the same way): u' = c sx u + s sy v + ox,
+    # v' = -s sx u + c sy v + oy
     return np.array([[c * sx, sn * sy, ox], [-sn * sx, c * sy, oy]], np.float64)
 
 
@@ -641,7 +642,7 @@ def assemble_scene(path: str, pieces: list[dict[str, np.ndarray]], mesh_of: list
                    materials: list[Material] | tuple[Material, ...],
                    textures: list[Texture] | tuple[Texture, ...], *,
                    camera: Camera | None = None, skipped: tuple[str, ...] = (),
-                   source_files: tuple[str, ...] = ()) -> Scene:
+                   source_files: tuple[str, ...] = (), notes: tuple[str, ...] = ()) -> Scene:
     """The Scene of placed primitives (:func:`place_primitive`): ``pieces[i]`` is drawn
     by mesh ``mesh_of[i]`` with material ``material_of[i]``; counts the degenerate
     triangles."""
@@ -682,7 +683,7 @@ def assemble_scene(path: str, pieces: list[dict[str, np.ndarray]], mesh_of: list
         mesh=mesh_arr, meshes=tuple(infos), materials=tuple(materials),
         textures=tuple(textures), camera=camera, degenerate_3d=deg3,
         degenerate_uv0=deg_uv0, skipped_primitives=tuple(skipped),
-        source_files=tuple(source_files))
+        source_files=tuple(source_files), notes=tuple(notes))
 
 
 def load_gltf(path: str | os.PathLike) -> Scene:
@@ -716,12 +717,14 @@ def _load_gltf(path: Path) -> Scene:
     material_of: list[int] = []
     infos: list[MeshInfo] = []
     skipped: list[str] = []
+    notes: list[str] = []  # read and not used: warnings, not skipped geometry
     for mi, m in enumerate(doc.json.get("materials", [])):
         ef = m.get("emissiveFactor")
         if (isinstance(ef, list) and any(isinstance(v, (int, float)) and v > 0 for v in ef)
                 and "self_luminance" not in (m.get("extras") or {})):
-            skipped.append(f"material {mi} ({m.get('name', '')!r}): emissiveFactor ignored: "
-                           "self-luminance comes from extras.self_luminance (cd/m2)")
+            notes.append(f"material {mi} ({m.get('name', '')!r}): emissiveFactor ignored: "
+                         "self-luminance comes from extras.self_luminance (cd/m2)")
+    colour_prims: list[str] = []
     first = 0
     used_tex: dict[int, int] = {}
     for ni, m, mesh_i, mname, pi, prim, where in node_primitives(doc, walked):
@@ -748,8 +751,7 @@ def _load_gltf(path: Path) -> Scene:
         _morph(doc, node, prim, data, where)
         tri = check_primitive(where_file, where, data, read_indices(doc, prim, where))
         if "COLOR_0" in attrs:
-            skipped.append(f"{where}: vertex colours (COLOR_0) ignored: colours come from "
-                           "the material (baseColorFactor and texture)")
+            colour_prims.append(where)
         if "material" in prim:
             mi = prim["material"]
             doc.get("materials", mi, where)
@@ -777,6 +779,10 @@ def _load_gltf(path: Path) -> Scene:
             has_uv0="TEXCOORD_0" in data, has_uv1="TEXCOORD_1" in data,
             has_e_neg="_ILLUMINANCE_NEG" in data))
         first += t
+    if colour_prims:
+        notes.append(f"vertex colours (COLOR_0) ignored on {len(colour_prims)} primitive(s) "
+                     f"(first: {colour_prims[0]}): colours come from the material "
+                     "(baseColorFactor and texture)")
     if not infos:
         why = f" ({'; '.join(skipped[:3])}{'; ...' if len(skipped) > 3 else ''})" \
             if skipped else ""
@@ -796,4 +802,5 @@ def _load_gltf(path: Path) -> Scene:
     del pieces
     return assemble_scene(where_file, placed, list(range(len(infos))), material_of, infos,
                           mats, textures, camera=_camera(doc, walked), skipped=tuple(skipped),
+                          notes=tuple(notes),
                           source_files=tuple(dict.fromkeys(doc.files)))

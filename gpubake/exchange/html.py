@@ -212,12 +212,6 @@ def write_viewer(folder: str | os.PathLike, stem: str, written: Sequence[str], *
 
 
 # ---------------------------------------------------------------- the page
-def display_name(name: str) -> str:
-    from .common import display_name as text
-
-    return text(name)
-
-
 def _url(name: str) -> str:
     from .common import url_of
 
@@ -234,6 +228,7 @@ def page_html(viewer: str, scene: str, *, title: str, legend: str | None = None,
     """The text of ``index.html``: ``viewer`` ("x_ite" or "three") showing ``scene``; local:
     the scripts are beside the page (else jsDelivr at the pinned versions)."""
     from .._version import __version__
+    from .common import display_name
 
     config = {"viewer": viewer, "scene": _url(scene), "legend": legend and _url(legend),
               "title": title, "generator": f"gpubake {__version__}"}
