@@ -653,6 +653,26 @@ def test_glb_far_from_the_origin_keeps_float32_precision(rand, tmp_path):
     near = str(tmp_path / "near.glb")
     write_glb(near, mesh, chunk_faces=70)
     assert not [n for n in read_glb(near)[0]["nodes"] if "translation" in n and "mesh" in n]
+    # VRML and X3D: the points relative to a Transform, the sum the same decimals exactly
+    urls = {"rand%20page%200.png": 0, "rand%20page%201.png": 1}
+    centre = np.round((far.positions.reshape(-1, 3).min(0) + far.positions.reshape(-1, 3)
+                       .max(0)) / 2)
+    for name, parse in (("far.wrl", lambda t: shapes_from_classic(t)[2]),
+                        ("far.x3dv", lambda t: shapes_from_classic(t)[2]),
+                        ("far.x3d", lambda t: shapes_from_xml(t)[1])):
+        path = str(tmp_path / name)
+        if name.endswith(".wrl"):
+            write_vrml(path, far, chunk_faces=40)
+        else:
+            write_x3d(path, far, encoding="xml" if name.endswith(".x3d") else "classic",
+                      chunk_faces=40)
+        text = open(path, encoding="utf-8").read()
+        assert f"translation{'=' if name.endswith('.x3d') else ' '}" in text
+        assert " ".join(str(int(v)) for v in centre) in text
+        # the parsers add the Transform's translation: points written absolute would be
+        # off by it
+        assert_same_faces(far, parse(text), urls.__getitem__, _pos_tol(far))
+    assert "Transform" not in open(write_vrml(str(tmp_path / "n.wrl"), mesh)[0]).read()
 
 
 def test_every_format_names_the_scene_alike_and_xml_stays_well_formed(rand, tmp_path):

@@ -311,6 +311,33 @@ def xml_safe(text: str) -> str:
                    or 0xD800 <= ord(ch) <= 0xDFFF else ch for ch in text)
 
 
+def float32_origin(positions: np.ndarray) -> np.ndarray:
+    """(3,) float64, whole metres: where the outputs' vertices are measured from (a
+    .glb's nodes' translation, a VRML/X3D Transform's), as viewers hold them in float32.
+    Zero near the origin (the vertices as they are); for a scene far from it
+    (georeferenced, 10^6 m away, where float32 steps are 6 cm) the centre of its bounds,
+    so its vertices keep float32's precision of the scene's own size."""
+    if positions.size == 0:
+        return np.zeros(3)
+    lo = positions.reshape(-1, 3).min(axis=0)
+    hi = positions.reshape(-1, 3).max(axis=0)
+    centre = (lo + hi) / 2
+    if np.abs(centre).max() < 1024.0:
+        return np.zeros(3)
+    return np.round(centre)
+
+
+def origin_text(origin: np.ndarray) -> str:
+    """A whole-metre origin as VRML/X3D text (exact integers)."""
+    return " ".join(str(int(v)) for v in origin)
+
+
+def origin_shift(origin: np.ndarray, decimals: int) -> np.ndarray:
+    """(3,) int64: ``origin`` (whole metres) in a shape's fixed-point position units, so
+    that ``pos_q - shift`` and the origin add up to the same decimals exactly."""
+    return (np.asarray(origin, np.float64).astype(np.int64) * 10**decimals).astype(np.int64)
+
+
 # ---------------------------------------------------------------- cameras
 
 

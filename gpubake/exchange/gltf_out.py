@@ -69,22 +69,6 @@ def _f32_list(a: np.ndarray) -> list[float]:
     return [float(x) for x in np.asarray(a, dtype=np.float32)]
 
 
-def float32_origin(positions: np.ndarray) -> np.ndarray:
-    """(3,) float64: where a .glb's float32 vertices are measured from (the nodes'
-    translation, a double in the JSON). Zero near the origin (the vertices as they are);
-    for a scene far from it (georeferenced, 10^6 m away, where float32 steps are 6 cm)
-    the centre of its bounds in whole metres, so its vertices keep float32's precision of
-    the scene's own size."""
-    if positions.size == 0:
-        return np.zeros(3)
-    lo = positions.reshape(-1, 3).min(axis=0)
-    hi = positions.reshape(-1, 3).max(axis=0)
-    centre = (lo + hi) / 2
-    if np.abs(centre).max() < 1024.0:
-        return np.zeros(3)
-    return np.round(centre)
-
-
 def write_glb(
     path: str,
     mesh: ExportMesh,
@@ -127,7 +111,7 @@ def write_glb(
             }
         )
 
-    origin = float32_origin(np.asarray(mesh.positions))
+    origin = C.float32_origin(np.asarray(mesh.positions))
     prims_per_page: dict[int, list[dict]] = {}
     for s in shapes:
         pos = (s.positions() - origin).astype(np.float32)

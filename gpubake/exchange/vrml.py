@@ -141,8 +141,18 @@ def classic_text(
         field = "enabled" if x3d else "collide"
         yield f"Collision {{\n  {field} FALSE\n  children [\n"
         indent = "  "
-    yield from ordered_map(lambda a: _shape_text(mesh, a[0], a[1], solid, indent),
+    # far from the origin the shapes' points are relative to a Transform's translation
+    # (the same decimals, exactly): viewers hold coordinates in float32
+    origin = C.float32_origin(np.asarray(mesh.positions))
+    moved = bool(origin.any())
+    if moved:
+        yield f"{indent}Transform {{\n{indent}  translation {C.origin_text(origin)}\n" \
+              f"{indent}  children [\n"
+        indent += "  "
+    yield from ordered_map(lambda a: _shape_text(mesh, a[0], a[1], solid, indent, origin),
                            zip(shapes, C.defines_appearance(shapes)))
+    if moved:
+        yield f"{indent[:-2]}  ]\n{indent[:-2]}}}\n"
     if not collision:
         yield "  ]\n}\n"
 
@@ -157,7 +167,8 @@ def appearance_name(page: int) -> str:
 
 
 def _shape_text(
-    mesh: ExportMesh, s: C.WeldedShape, define: bool, solid: bool, ind: str
+    mesh: ExportMesh, s: C.WeldedShape, define: bool, solid: bool, ind: str,
+    origin: np.ndarray | None = None,
 ) -> str:
     name = appearance_name(s.page)
     if not define:
@@ -168,7 +179,8 @@ def _shape_text(
             f"DEF {name} Appearance {{\n{ind}    texture ImageTexture {{ url {url} "
             f"repeatS FALSE repeatT FALSE }}\n{ind}  }}"
         )
-    pts = C.encode_rows(s.pos_q, s.pos_decimals)
+    pts = C.encode_rows(s.pos_q if origin is None or not origin.any() else
+                        s.pos_q - C.origin_shift(origin, s.pos_decimals), s.pos_decimals)
     tcs = C.encode_rows(vrml_st(s), s.uv_decimals)
     idx = C.face_index_text(s.tris)
     solid_line = "" if solid else f"{ind}    solid FALSE\n"

@@ -121,14 +121,20 @@ def xml_text(
     yield "<Background skyColor='0 0 0'/>\n"
     if not collision:
         yield "<Collision enabled='false'>\n"
-    yield from ordered_map(lambda a: _shape_xml(mesh, a[0], a[1], solid),
+    origin = C.float32_origin(np.asarray(mesh.positions))  # as classic_text
+    if origin.any():
+        yield f"<Transform translation='{C.origin_text(origin)}'>\n"
+    yield from ordered_map(lambda a: _shape_xml(mesh, a[0], a[1], solid, origin),
                            zip(shapes, C.defines_appearance(shapes)))
+    if origin.any():
+        yield "</Transform>\n"
     if not collision:
         yield "</Collision>\n"
     yield "</Scene>\n</X3D>\n"
 
 
-def _shape_xml(mesh: ExportMesh, s: C.WeldedShape, define: bool, solid: bool) -> str:
+def _shape_xml(mesh: ExportMesh, s: C.WeldedShape, define: bool, solid: bool,
+               origin: np.ndarray | None = None) -> str:
     name = appearance_name(s.page)
     if not define:
         app = f"<Appearance USE='{name}'/>"
@@ -138,7 +144,8 @@ def _shape_xml(mesh: ExportMesh, s: C.WeldedShape, define: bool, solid: bool) ->
             f"<Appearance DEF='{name}'>"
             f"<ImageTexture url={url} repeatS='false' repeatT='false'/></Appearance>"
         )
-    pts = C.encode_rows(s.pos_q, s.pos_decimals)
+    pts = C.encode_rows(s.pos_q if origin is None or not origin.any() else
+                        s.pos_q - C.origin_shift(origin, s.pos_decimals), s.pos_decimals)
     tcs = C.encode_rows(vrml_st(s), s.uv_decimals)
     idx = C.face_index_text(s.tris)
     solid_attr = "" if solid else " solid='false'"

@@ -148,6 +148,26 @@ def _walk(nodes):
                     yield from _walk([x for x in v if isinstance(x, dict)])
 
 
+def _walk_placed(nodes, shift=None):
+    """(node, translation of the Transforms around it) depth first (gpubake writes only
+    translations, for scenes far from the origin)."""
+    shift = np.zeros(3) if shift is None else shift
+    for n in nodes:
+        if not isinstance(n, dict):
+            continue
+        yield n, shift
+        inner = shift
+        if n["type"] == "Transform":
+            f = n["fields"]
+            assert set(f) <= {"translation", "children"}, f
+            inner = shift + np.asarray(f.get("translation", [0, 0, 0]), np.float64)
+        for v in n["fields"].values():
+            if isinstance(v, dict):
+                yield from _walk_placed([v], inner)
+            elif isinstance(v, list):
+                yield from _walk_placed([x for x in v if isinstance(x, dict)], inner)
+
+
 def check_ifs_indices(coord_index, tex_index, n_points, n_tex):
     """The index checks a viewer may skip: -1 terminated triangles referencing
     existing points; texCoordIndex empty (coordIndex used, so as many texture
@@ -173,7 +193,7 @@ def shapes_from_classic(text):
     parser = ClassicParser(text)
     nodes = parser.scene()
     out = []
-    for n in _walk(nodes):
+    for n, shift in _walk_placed(nodes):
         if n["type"] != "Shape":
             continue
         app = n["fields"]["appearance"]
@@ -188,7 +208,7 @@ def shapes_from_classic(text):
         assert geo["type"] == "IndexedFaceSet"
         g = geo["fields"]
         assert "color" not in g, "no Color node"
-        pts = np.asarray(g["coord"]["fields"]["point"], np.float64).reshape(-1, 3)
+        pts = np.asarray(g["coord"]["fields"]["point"], np.float64).reshape(-1, 3) + shift
         st = np.asarray(g["texCoord"]["fields"]["point"], np.float64).reshape(-1, 2)
         ci, ti = check_ifs_indices(g["coordIndex"], g.get("texCoordIndex"), len(pts), len(st))
         uv = np.stack([st[:, 0], 1.0 - st[:, 1]], axis=1)
@@ -203,6 +223,11 @@ def shapes_from_xml(text):
     assert root.tag == "X3D" and root.get("profile") == "Interchange"
     defs = {}
     out = []
+    moved = {}  # Shape element -> the translation of its Transforms
+    for tr in root.iter("Transform"):
+        t = np.array(tr.get("translation", "0 0 0").split(), float)
+        for shape in tr.iter("Shape"):
+            moved[id(shape)] = moved.get(id(shape), np.zeros(3)) + t
     for shape in root.iter("Shape"):
         app = shape.find("Appearance")
         if app.get("USE"):
@@ -217,7 +242,7 @@ def shapes_from_xml(text):
         assert ifs.find("Color") is None
         pts = np.array(ifs.find("Coordinate").get("point").replace(",", " ").split(), float)
         st = np.array(ifs.find("TextureCoordinate").get("point").replace(",", " ").split(), float)
-        pts, st = pts.reshape(-1, 3), st.reshape(-1, 2)
+        pts, st = pts.reshape(-1, 3) + moved.get(id(shape), np.zeros(3)), st.reshape(-1, 2)
         ci = [int(x) for x in ifs.get("coordIndex").split()]
         tci = ifs.get("texCoordIndex")
         tci = [int(x) for x in tci.split()] if tci else None
