@@ -52,6 +52,17 @@ class LayoutError(GpubakeError):
     exit_code = 7
 
 
+class PageLimitError(LayoutError):
+    """The layout needs more pages than its ``max_pages``: ``pages`` (text: "at least
+    1,989" before the layout, the count after packing) and ``limit``, for a front end
+    with a limit of its own to word it (the service's)."""
+
+    def __init__(self, message: str, pages: str = "", limit: int = 0) -> None:
+        super().__init__(message)
+        self.pages = pages
+        self.limit = limit
+
+
 class OutputWriteError(GpubakeError):
     """Writing the output failed: no space left on the device, permission denied, a
     read-only file system. The previous output is left as it was."""

@@ -33,7 +33,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from .align import aligned_groups
-from .errors import LayoutError
+from .errors import LayoutError, PageLimitError
 from .graph import components as _components
 from .graph import scatter_reduce as _scatter
 from .graph import weld as _weld
@@ -102,12 +102,13 @@ def triangle_density(scene: Scene, opts: LayoutOptions, a3: np.ndarray | None = 
     return dens
 
 
-def _too_many_pages(opts: LayoutOptions, pages: str, detail: str) -> LayoutError:
-    return LayoutError(
+def _too_many_pages(opts: LayoutOptions, pages: str, detail: str) -> PageLimitError:
+    return PageLimitError(
         f"the layout needs {pages} pages of {opts.atlas_size}x{opts.atlas_size} texels, more "
         f"than --max-pages {opts.max_pages}{detail}. Scene units are metres (glTF): a scene "
         "written in millimetres or centimetres must be scaled first; otherwise raise "
-        "--texel-size, --atlas-size or --max-pages (0: no limit)")
+        "--texel-size, --atlas-size or --max-pages (0: no limit)", pages=pages,
+        limit=opts.max_pages)
 
 
 def texel_need(scene: Scene, opts: LayoutOptions, a3: np.ndarray, dens: np.ndarray

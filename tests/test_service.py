@@ -695,3 +695,23 @@ def test_workers_are_spawned_without_the_serving_script(tmp_path):
     pool._spawn(0)
     assert len(seen) == 1
     assert not {"init_main_from_path", "init_main_from_name"} & set(seen[0])
+
+
+def test_the_service_page_limit_is_the_layouts(tmp_path, room_path):
+    """A job's layout gets the service's --max-pages, so a scene that needs more is
+    refused before it is unwrapped (PageLimitError), worded as this service's limit."""
+    import dataclasses
+
+    from gpubake.errors import PageLimitError
+    from gpubake.exchange.gltf import load_gltf
+    from gpubake.layout import make_charts
+    from gpubake.service.config import ServiceConfig, job_options
+
+    cfg = ServiceConfig(data_dir=tmp_path, max_pages=5)
+    opts = job_options(cfg, {})
+    assert opts.layout.max_pages == 5
+    mm = load_gltf(room_path)
+    mm = dataclasses.replace(mm, positions=mm.positions * 1000.0)
+    with pytest.raises(PageLimitError) as e:
+        make_charts(mm, opts.layout)
+    assert e.value.limit == 5 and e.value.pages.startswith("at least ")

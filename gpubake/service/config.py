@@ -172,4 +172,6 @@ def job_options(cfg: ServiceConfig, overrides: dict | None):
     if opts.backend == "gl":
         # the operator's context settings (checked when the service starts), not the job's
         opts = replace(opts, gl_backend=cfg.gl_backend, device=cfg.device)
-    return opts
+    # this service's page limit is the layout's: a scene in millimetres is refused before
+    # it is unwrapped (LimitedBaker.prepare counts the pages again once they are packed)
+    return replace(opts, layout=replace(opts.layout, max_pages=cfg.max_pages))

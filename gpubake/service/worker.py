@@ -31,7 +31,7 @@ import traceback
 import zipfile
 from pathlib import Path, PurePosixPath
 
-from ..errors import GpubakeError, OutputWriteError
+from ..errors import GpubakeError, OutputWriteError, PageLimitError
 from ..procs import die_with_parent, main_not_reimported
 from .config import LimitError, ServiceConfig, job_options
 from .db import JobStore
@@ -237,7 +237,12 @@ def _run_job(cfg: ServiceConfig, store: JobStore, job: dict, parent_pid: int,
         scene = resolve_scene(cfg, job)
         shutil.rmtree(out, ignore_errors=True)  # a killed attempt's output: this job's own
         baker = LimitedBaker(cfg, opts)
-        report = bake(scene, out, opts, page_baker=baker, progress=progress, gl=baker.gl)
+        try:
+            report = bake(scene, out, opts, page_baker=baker, progress=progress, gl=baker.gl)
+        except PageLimitError as exc:  # the layout's own refusal, at this service's limit
+            raise LimitError(f"the layout needs {exc.pages} atlas pages; this service "
+                             f"allows at most {exc.limit} (raise atlas_size or texel_size)"
+                             ) from None
         progress.set("zip", 0.95, force=True)
         names = zip_output(out, job_dir / "result.zip")
         at = report.get("atlases", {})
