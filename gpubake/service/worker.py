@@ -252,12 +252,14 @@ def _run_job(cfg: ServiceConfig, store: JobStore, job: dict, parent_pid: int,
                   "triangles": (report.get("input") or {}).get("triangles"),
                   "zip_bytes": (job_dir / "result.zip").stat().st_size,
                   "wall_s": time.perf_counter() - t0}
+        # the folder holds its input and result alone before the job is called done (a
+        # client, or a test, may look the moment it is)
+        shutil.rmtree(out, ignore_errors=True)
+        shutil.rmtree(job_dir / "tmp", ignore_errors=True)  # job_tempdir's, nothing uses it
         if store.finish(job["id"], "done", result=result):
             store.add_bytes(job["id"], result["zip_bytes"])
-            shutil.rmtree(out, ignore_errors=True)
             return "done"
         (job_dir / "result.zip").unlink(missing_ok=True)  # cancelled meanwhile
-        shutil.rmtree(out, ignore_errors=True)
         return store.get(job["id"])["state"]
     except _Cancelled:
         shutil.rmtree(out, ignore_errors=True)
