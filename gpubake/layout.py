@@ -158,7 +158,7 @@ def check_texel_need(scene: Scene, opts: LayoutOptions, a3: np.ndarray, dens: np
     the page's usable size ``m``, and since that side is at most the face's longest
     edge ``e`` times the density, the capped density is at least ``m / e``.
     a3: (T,) triangle areas (m^2), dens: (T,) their densities (texels per metre).
-    Raises :class:`LayoutError` naming the mesh that needs the most."""
+    Raises :class:`PageLimitError` naming the mesh that needs the most."""
     if opts.max_pages <= 0 or not a3.size:
         return
     # NaN (areas or densities that overflowed: coordinates ~1e150 m and more) is no bound
@@ -166,7 +166,7 @@ def check_texel_need(scene: Scene, opts: LayoutOptions, a3: np.ndarray, dens: np
     with np.errstate(over="ignore"):
         total = float(need.sum())
     page = float(opts.atlas_size) ** 2
-    if total <= opts.max_pages * page:  # NaN and inf (coordinates ~1e19 m and more) fail
+    if total <= opts.max_pages * page:  # inf (coordinates ~1e19 m and more) fails
         return
     # identical charts are packed once (pack_charts' dedupe): they have the same material
     # and illuminance, so triangles alike in those count once, at the least need of theirs
@@ -179,7 +179,7 @@ def check_texel_need(scene: Scene, opts: LayoutOptions, a3: np.ndarray, dens: np
                 for m in scene.meshes]
     detail = ""
     if per_mesh:
-        info = scene.meshes[int(np.argmax(np.nan_to_num(np.array(per_mesh), nan=np.inf)))]
+        info = scene.meshes[int(np.argmax(per_mesh))]
         sl = slice(info.first_triangle, info.first_triangle + info.triangle_count)
         detail = (f" (most: mesh {info.name!r}, {float(a3[sl].sum()):.4g} m^2 at up to "
                   f"{float(dens[sl].max()):.4g} texels per metre)")

@@ -304,11 +304,11 @@ def welded_shapes(
 
 
 def xml_safe(text: str) -> str:
-    """``text`` without the characters XML 1.0 cannot hold (C0 controls but tab, LF and
-    CR; U+FFFE, U+FFFF; lone surrogates): each becomes a space (an .x3d with one is not
-    well-formed: X3D browsers refuse the whole file)."""
+    """``text`` as XML 1.0 can hold it: lone surrogates shown as U+FFFD
+    (:func:`display_name`), C0 controls but tab, LF and CR, and U+FFFE, U+FFFF each a
+    space (an .x3d with one is not well-formed: X3D browsers refuse the whole file)."""
     return "".join(" " if (ord(ch) < 0x20 and ch not in "\t\n\r") or ch in "\ufffe\uffff"
-                   or 0xD800 <= ord(ch) <= 0xDFFF else ch for ch in text)
+                   else ch for ch in display_name(text))
 
 
 def float32_origin(positions: np.ndarray) -> np.ndarray:
@@ -332,10 +332,12 @@ def origin_text(origin: np.ndarray) -> str:
     return " ".join(str(int(v)) for v in origin)
 
 
-def origin_shift(origin: np.ndarray, decimals: int) -> np.ndarray:
-    """(3,) int64: ``origin`` (whole metres) in a shape's fixed-point position units, so
-    that ``pos_q - shift`` and the origin add up to the same decimals exactly."""
-    return (np.asarray(origin, np.float64).astype(np.int64) * 10**decimals).astype(np.int64)
+def shape_points(s: WeldedShape, origin: np.ndarray) -> str:
+    """A shape's points as VRML/X3D text, measured from ``origin`` (whole metres, from
+    :func:`float32_origin`): the fixed-point positions less the origin in the same
+    units, so that they and the origin add up to the same decimals exactly."""
+    shift = np.asarray(origin).astype(np.int64) * 10**s.pos_decimals
+    return encode_rows(s.pos_q - shift if shift.any() else s.pos_q, s.pos_decimals)
 
 
 # ---------------------------------------------------------------- cameras

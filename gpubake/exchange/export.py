@@ -12,7 +12,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from ..stages import ExportMesh
-from .common import display_name, xml_safe
+from .common import xml_safe
 
 # every shape is solid: two-sided surfaces whose sides differ are separate reversed faces
 _SOLID = True
@@ -22,7 +22,7 @@ def title(stem: str) -> str:
     """The scene's name inside its files (every format the same): the output stem, bytes
     of a file name that are not UTF-8 shown as U+FFFD (the files themselves keep their
     name), and no character XML 1.0 forbids (control characters become spaces)."""
-    return xml_safe(display_name(stem))
+    return xml_safe(stem)
 
 
 def _vrml(folder: Path, stem: str, mesh: ExportMesh, *, gzip: bool = False,

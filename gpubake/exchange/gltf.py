@@ -379,10 +379,12 @@ def _number(doc: _Doc, where: str, value: Any, name: str) -> float:
     return check_number(str(doc.path), where, value, name)
 
 
-def _materials(doc: _Doc) -> tuple[list[Material], list[int]]:
-    """Parse materials; returns materials and, per material, the glTF texture index or -1."""
+def _materials(doc: _Doc) -> tuple[list[Material], list[int], list[np.ndarray | None]]:
+    """Parse materials; returns materials and, per material, the glTF texture index or -1
+    and its base colour texture's KHR_texture_transform (:func:`texture_transform`)."""
     mats = []
     tex_of = []
+    uv_xf: list[np.ndarray | None] = []
     for mi, m in enumerate(doc.json.get("materials", [])):
         where = f"material {mi} ({m.get('name', '')!r})"
         pbr = m.get("pbrMetallicRoughness", {})
@@ -400,6 +402,7 @@ def _materials(doc: _Doc) -> tuple[list[Material], list[int]]:
                    for v in sl)
         check_self_luminance(str(doc.path), where, sl, "extras.self_luminance")
         tex = -1
+        xf = None
         bct = pbr.get("baseColorTexture")
         if bct is not None:
             tex = bct.get("index")
@@ -416,12 +419,13 @@ def _materials(doc: _Doc) -> tuple[list[Material], list[int]]:
                 doc.get("samplers", t["sampler"], f"{where} texture {tex}")
             if int(bct.get("texCoord", 0)) != 0:
                 raise SceneDataError(f"{doc.path}: {where}: baseColorTexture.texCoord must be 0")
-            texture_transform(str(doc.path), where, bct)  # checked here, applied per primitive
+            xf = texture_transform(str(doc.path), where, bct)  # applied per primitive
         mats.append(Material(
             name=str(m.get("name", f"material{mi}")), color=color, kd=kd, ktd=ktd,
             self_luminance=sl, texture=None, double_sided=bool(m.get("doubleSided", False))))
         tex_of.append(tex)
-    return mats, tex_of
+        uv_xf.append(xf)
+    return mats, tex_of, uv_xf
 
 
 def _load_texture(doc: _Doc, ti: int) -> Texture:
@@ -598,13 +602,13 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
-def check_camera(path: str, cam: Camera | None) -> Camera | None:
+def check_camera(path: str, cam: Camera | None) -> None:
     """The scene's viewpoint as the outputs need it, or a :class:`SceneDataError`
     naming it: position, target and up three finite numbers each, the target away from
     the position and the up vector not along the view, a vertical field of view in
     (0, pi) radians and a finite, positive aspect ratio."""
     if cam is None:
-        return None
+        return
     where = f"{path}: camera {str(cam.name)!r}"
     vec = {}
     for name in ("position", "target", "up"):
@@ -634,7 +638,6 @@ def check_camera(path: str, cam: Camera | None) -> Camera | None:
             good = False
         if not good:
             raise SceneDataError(f"{where}: {name} must be {want}, got {plain(value)}")
-    return cam
 
 
 def assemble_scene(path: str, pieces: list[dict[str, np.ndarray]], mesh_of: list[int],
@@ -707,9 +710,7 @@ def _load_gltf(path: Path) -> Scene:
     doc = read_container(path)
     where_file = str(doc.path)
     check_extensions(doc)
-    mats, tex_of = _materials(doc)
-    uv_xf = [texture_transform(where_file, "", (m.get("pbrMetallicRoughness") or {}).get(
-        "baseColorTexture") or {}) for m in doc.json.get("materials", [])]
+    mats, tex_of, uv_xf = _materials(doc)
     default_mat = None
     walked = _walk_nodes(doc)
 

@@ -168,7 +168,7 @@ def appearance_name(page: int) -> str:
 
 def _shape_text(
     mesh: ExportMesh, s: C.WeldedShape, define: bool, solid: bool, ind: str,
-    origin: np.ndarray | None = None,
+    origin: np.ndarray,
 ) -> str:
     name = appearance_name(s.page)
     if not define:
@@ -179,8 +179,7 @@ def _shape_text(
             f"DEF {name} Appearance {{\n{ind}    texture ImageTexture {{ url {url} "
             f"repeatS FALSE repeatT FALSE }}\n{ind}  }}"
         )
-    pts = C.encode_rows(s.pos_q if origin is None or not origin.any() else
-                        s.pos_q - C.origin_shift(origin, s.pos_decimals), s.pos_decimals)
+    pts = C.shape_points(s, origin)
     tcs = C.encode_rows(vrml_st(s), s.uv_decimals)
     idx = C.face_index_text(s.tris)
     solid_line = "" if solid else f"{ind}    solid FALSE\n"

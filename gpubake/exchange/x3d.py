@@ -134,7 +134,7 @@ def xml_text(
 
 
 def _shape_xml(mesh: ExportMesh, s: C.WeldedShape, define: bool, solid: bool,
-               origin: np.ndarray | None = None) -> str:
+               origin: np.ndarray) -> str:
     name = appearance_name(s.page)
     if not define:
         app = f"<Appearance USE='{name}'/>"
@@ -144,8 +144,7 @@ def _shape_xml(mesh: ExportMesh, s: C.WeldedShape, define: bool, solid: bool,
             f"<Appearance DEF='{name}'>"
             f"<ImageTexture url={url} repeatS='false' repeatT='false'/></Appearance>"
         )
-    pts = C.encode_rows(s.pos_q if origin is None or not origin.any() else
-                        s.pos_q - C.origin_shift(origin, s.pos_decimals), s.pos_decimals)
+    pts = C.shape_points(s, origin)
     tcs = C.encode_rows(vrml_st(s), s.uv_decimals)
     idx = C.face_index_text(s.tris)
     solid_attr = "" if solid else " solid='false'"

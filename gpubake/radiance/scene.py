@@ -171,7 +171,7 @@ def _texture_means(doc: Container, tex_of: list[int]) -> dict[int, tuple[float, 
 
 
 def _sim_materials(doc: Container) -> list[SimMaterial]:
-    mats, tex_of = G._materials(doc)
+    mats, tex_of, _ = G._materials(doc)
     means = _texture_means(doc, tex_of)
     out = []
     for m, ti in zip(mats, tex_of):

@@ -173,5 +173,6 @@ def job_options(cfg: ServiceConfig, overrides: dict | None):
         # the operator's context settings (checked when the service starts), not the job's
         opts = replace(opts, gl_backend=cfg.gl_backend, device=cfg.device)
     # this service's page limit is the layout's: a scene in millimetres is refused before
-    # it is unwrapped (LimitedBaker.prepare counts the pages again once they are packed)
+    # it is unwrapped, any other once its pages are packed (both a PageLimitError, which
+    # the worker words as this service's limit)
     return replace(opts, layout=replace(opts.layout, max_pages=cfg.max_pages))

@@ -107,8 +107,9 @@ def zip_output(out: Path, dest: Path) -> list[str]:
 
 
 class LimitedBaker:
-    """A pipeline ``page_baker``: checks the job's limits when a layout is known
-    (``prepare``), then bakes with this worker's context
+    """A pipeline ``page_baker``: checks the job's triangle limit when a layout is known
+    (``prepare``; the page limit is the layout's ``max_pages``, set by
+    :func:`~gpubake.service.config.job_options`), then bakes with this worker's context
     (:func:`gpubake.pipeline.make_baker`)."""
 
     def __init__(self, cfg: ServiceConfig, opts) -> None:
@@ -131,10 +132,6 @@ class LimitedBaker:
         if scene.triangle_count > self.cfg.max_triangles:
             raise LimitError(f"the scene has {scene.triangle_count:,} triangles; this service "
                              f"accepts at most {self.cfg.max_triangles:,}")
-        if layout.page_count > self.cfg.max_pages:
-            raise LimitError(f"the layout needs {layout.page_count} atlas pages; this service "
-                             f"allows at most {self.cfg.max_pages} (raise atlas_size or "
-                             "texel_size)")
         if self._bake is None:
             from ..pipeline import make_baker
 
