@@ -161,11 +161,15 @@ def check_texel_need(scene: Scene, opts: LayoutOptions, a3: np.ndarray, dens: np
     Raises :class:`PageLimitError` naming the mesh that needs the most."""
     if opts.max_pages <= 0 or not a3.size:
         return
+    page = float(opts.atlas_size) ** 2
+    with np.errstate(over="ignore", invalid="ignore"):
+        uncapped = float(np.sum(a3 * dens * dens))
+    if uncapped <= opts.max_pages * page:  # the capped need is no larger: no edges needed
+        return
     # NaN (areas or densities that overflowed: coordinates ~1e150 m and more) is no bound
     need = np.nan_to_num(texel_need(scene, opts, a3, dens), nan=np.inf, posinf=np.inf)
     with np.errstate(over="ignore"):
         total = float(need.sum())
-    page = float(opts.atlas_size) ** 2
     if total <= opts.max_pages * page:  # inf (coordinates ~1e19 m and more) fails
         return
     # identical charts are packed once (pack_charts' dedupe): they have the same material
